@@ -1,0 +1,29 @@
+# Two commands do everything on a fresh clone with python3 (>= 3.10) and make:
+#   make demo   - build .venv, install dieselz, design the governor of the Sulzer 5RTA58
+#   make test   - build .venv, install dieselz with its test extras, run the test suite
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: demo test test-deep bench clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[test]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/dieselz design engines/5rta58.toml
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+test-deep: $(STAMP)
+	DIESELZ_DEEP=1 $(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python bench/bench_sweep.py
+
+clean:
+	rm -rf $(VENV) out build *.egg-info

@@ -1,0 +1,237 @@
+"""Closed loop: state-space forms (22)-(24), the closed-loop transfer function (25)/(38),
+its poles, and the sampled unit-step response with its metrics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .design import Controller, damping_of
+from .sampling import SampledPlant
+
+__all__ = ["ClosedLoop", "StepMetrics", "close_loop", "step_metrics", "simulate_step"]
+
+
+@dataclass(frozen=True)
+class ClosedLoop:
+    """The closed loop, batch-shaped.
+
+    Plant (22): ``phi``, ``h``, ``c`` (d = 0: G(z) is strictly proper, b0 = 0 in (12)).
+    Controller (23), observable canonical form as in (35): ``a_c``, ``b_c``, ``c_c``, ``d_c``.
+    Combined (24), state q_s = [q_c, q]: ``a_s``, ``b_s``, ``c_s``, ``d_s``.
+    ``num``/``den``: X(z)/W(z) = R B / (P A + R B), descending powers, den monic (25), (38).
+    """
+
+    phi: np.ndarray
+    h: np.ndarray
+    c: np.ndarray
+    a_c: np.ndarray
+    b_c: np.ndarray
+    c_c: np.ndarray
+    d_c: np.ndarray
+    a_s: np.ndarray
+    b_s: np.ndarray
+    c_s: np.ndarray
+    d_s: np.ndarray
+    num: np.ndarray
+    den: np.ndarray
+    poles: np.ndarray
+    damping_ratio: np.ndarray
+    stable: np.ndarray
+
+
+@dataclass(frozen=True)
+class StepMetrics:
+    """Unit set-point step of the sampled closed loop (batch-shaped; NaN where unstable).
+
+    Rise time: first sample >= 10 % of final to first sample >= 90 %. Settling time: the
+    first sample after which every sample stays within +-2 % of final.
+    """
+
+    final_value: np.ndarray
+    overshoot_pct: np.ndarray
+    peak_time_s: np.ndarray
+    rise_time_s: np.ndarray
+    settling_time_s: np.ndarray
+    steady_state_error: np.ndarray
+    samples: np.ndarray
+
+
+def _companion(coeffs):
+    """(22)'s phi for monic [1, a1 .. an]: last row -[an .. a1]."""
+    n = coeffs.shape[-1] - 1
+    m = np.zeros(coeffs.shape[:-1] + (n, n))
+    if n > 1:
+        idx = np.arange(n - 1)
+        m[..., idx, idx + 1] = 1.0
+    m[..., n - 1, :] = -coeffs[..., :0:-1]
+    return m
+
+
+def _polymul(x, y):
+    """Product of batched polynomial coefficient arrays (descending powers)."""
+    out = np.zeros(x.shape[:-1] + (x.shape[-1] + y.shape[-1] - 1,))
+    for i in range(x.shape[-1]):
+        out[..., i:i + y.shape[-1]] += x[..., i:i + 1] * y
+    return out
+
+
+def close_loop(plant: SampledPlant, ctrl: Controller) -> ClosedLoop:
+    """Build (22)-(25) for every point of the batch."""
+    a, b = plant.a, plant.b
+    n = b.shape[-1]
+    batch = b.shape[:-1]
+    phi = _companion(a)
+    h = np.zeros(batch + (n,))
+    h[..., -1] = 1.0
+    c = b[..., ::-1].copy()                      # [b_n .. b1]
+    p, r = ctrl.p, ctrl.r
+    m = n - 1
+    d_c = r[..., 0]
+    # Gc = r0 + (R - r0 P)/P; observable canonical form of the strictly proper part.
+    rem = r[..., 1:] - r[..., :1] * p[..., 1:]   # [n1 .. nm]
+    a_c = np.zeros(batch + (m, m))
+    a_c[..., :, 0] = -p[..., 1:]
+    if m > 1:
+        idx = np.arange(m - 1)
+        a_c[..., idx, idx + 1] = 1.0
+    b_c = rem
+    c_c = np.zeros(batch + (m,))
+    c_c[..., 0] = 1.0
+    # (24) with d = 0 (so Lambda = 1): e = w - c q, u = c_c q_c + d_c e.
+    size = m + n
+    a_s = np.zeros(batch + (size, size))
+    a_s[..., :m, :m] = a_c
+    a_s[..., :m, m:] = -b_c[..., :, None] * c[..., None, :]
+    a_s[..., m:, :m] = h[..., :, None] * c_c[..., None, :]
+    a_s[..., m:, m:] = phi - d_c[..., None, None] * h[..., :, None] * c[..., None, :]
+    b_s = np.concatenate([b_c, h * d_c[..., None]], axis=-1)
+    c_s = np.concatenate([np.zeros(batch + (m,)), c], axis=-1)
+    d_s = np.zeros(batch)
+    # (25) as polynomials: num = R B, den = P A + R B (monic, degree 2n-1), cf. (15), (38).
+    rb = _polymul(r, b)
+    den = _polymul(p, a)
+    den[..., 1:] += rb
+    num = rb
+    finite = np.all(np.isfinite(a_s), axis=(-2, -1))
+    poles = np.full(batch + (size,), np.nan + 0j)
+    if np.any(finite):
+        ev = np.linalg.eigvals(np.where(finite[..., None, None], a_s, 0.0))
+        order = np.argsort(-np.abs(ev), axis=-1, kind="stable")
+        ev = np.take_along_axis(ev, order, axis=-1)
+        poles = np.where(finite[..., None], ev, poles)
+    # The dominant pair: the complex pole (Im > 0) of largest modulus.
+    is_pair = poles.imag > 1e-12 * np.maximum(np.abs(poles), 1e-300)
+    mod = np.where(is_pair, np.abs(poles), -1.0)
+    idx = np.argmax(mod, axis=-1)
+    dominant = np.take_along_axis(poles, idx[..., None], axis=-1)[..., 0]
+    has_pair = np.any(is_pair, axis=-1)
+    zeta = np.where(has_pair, damping_of(dominant), np.nan)
+    stable = finite & np.all(np.abs(np.nan_to_num(poles, nan=2.0)) < 1.0, axis=-1)
+    return ClosedLoop(phi=phi, h=h, c=c, a_c=a_c, b_c=b_c, c_c=c_c, d_c=d_c,
+                      a_s=a_s, b_s=b_s, c_s=c_s, d_s=d_s, num=num, den=den,
+                      poles=poles, damping_ratio=zeta, stable=stable)
+
+
+_BLOCK = 128          # samples per vectorised block of the step simulation
+_TAIL = 1e-10         # simulate until the transient's bound is below this fraction of final
+_MAX_SAMPLES = 1 << 22
+
+
+def _horizon(a_s, e0, c_s, stable):
+    """Samples needed until the exact modal bound sum |g_i| |lambda_i|^k < _TAIL |final|."""
+    ev, vecs = np.linalg.eig(a_s)
+    coef = np.linalg.solve(vecs, e0[..., None].astype(complex))[..., 0]
+    g = np.abs(np.einsum("...i,...ij->...j", c_s.astype(complex), vecs) * coef)
+    rho = np.max(np.abs(ev), axis=-1)
+    total = np.sum(g, axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = np.log(_TAIL / np.maximum(total, 1e-300)) / np.log(np.where(rho > 0, rho, 1e-300))
+    k = np.where(stable & np.isfinite(k), np.maximum(k, 1.0), np.nan)
+    return k
+
+
+def step_metrics(loop: ClosedLoop, period_s, band: float = 0.02) -> StepMetrics:
+    """Metrics of the unit set-point step, simulated in blocks until it has settled."""
+    a_s, b_s, c_s = loop.a_s, loop.b_s, loop.c_s
+    batch = b_s.shape[:-1]
+    size = b_s.shape[-1]
+    T = np.broadcast_to(np.asarray(period_s, dtype=float), batch)
+    ok = loop.stable
+    eye = np.eye(size)
+    a_ok = np.where(ok[..., None, None], a_s, 0.0)
+    b_ok = np.where(ok[..., None], b_s, 0.0)
+    c_ok = np.where(ok[..., None], c_s, 0.0)
+    q_ss = np.linalg.solve(eye - a_ok, b_ok[..., None])[..., 0]
+    y_ss = np.einsum("...i,...i->...", c_ok, q_ss)
+    err = -q_ss                                  # q(0) - q_ss with q(0) = 0
+    horizon = _horizon(a_ok, err, c_ok, ok)
+    n_samples = int(min(np.nanmax(horizon, initial=1.0) + 1, _MAX_SAMPLES)) if np.any(ok) else 1
+    # H[j] = c A^j, j < BLOCK; A^BLOCK advances the error state one block.
+    rows = [c_ok]
+    for _ in range(_BLOCK - 1):
+        rows.append(np.einsum("...i,...ij->...j", rows[-1], a_ok))
+    H = np.stack(rows, axis=-2)                       # (batch, BLOCK, size)
+    a_block = np.linalg.matrix_power(a_ok, _BLOCK) if a_ok.ndim >= 2 else a_ok
+    peak = np.full(batch, -np.inf)
+    peak_k = np.zeros(batch, dtype=np.int64)
+    k10 = np.full(batch, -1, dtype=np.int64)
+    k90 = np.full(batch, -1, dtype=np.int64)
+    last_out = np.full(batch, -1, dtype=np.int64)
+    lim = band * np.abs(y_ss)
+    j = np.arange(_BLOCK)
+    for start in range(0, n_samples, _BLOCK):
+        dev = np.einsum("...ji,...i->...j", H, err)      # y(k) - y_ss
+        y = y_ss[..., None] + dev
+        k = start + j
+        bmax = np.argmax(y, axis=-1)
+        vmax = np.take_along_axis(y, bmax[..., None], axis=-1)[..., 0]
+        better = vmax > peak
+        peak = np.where(better, vmax, peak)
+        peak_k = np.where(better, start + bmax, peak_k)
+        for level, store in ((0.1, k10), (0.9, k90)):
+            hit = y >= level * y_ss[..., None]
+            first = np.argmax(hit, axis=-1)
+            found = np.any(hit, axis=-1) & (store < 0)
+            store[...] = np.where(found, start + first, store)
+        out = np.abs(dev) > lim[..., None]
+        last = _BLOCK - 1 - np.argmax(out[..., ::-1], axis=-1)
+        last_out = np.where(np.any(out, axis=-1), start + last, last_out)
+        err = np.einsum("...ij,...j->...i", a_block, err)
+        del k
+    nan = np.nan
+    with np.errstate(invalid="ignore", divide="ignore"):
+        overshoot = np.maximum(0.0, (peak - y_ss) / y_ss) * 100.0
+    rise = np.where((k10 >= 0) & (k90 >= 0), (k90 - k10) * T, nan)
+    settle = (last_out + 1) * T
+    return StepMetrics(
+        final_value=np.where(ok, y_ss, nan),
+        overshoot_pct=np.where(ok, overshoot, nan),
+        peak_time_s=np.where(ok, peak_k * T, nan),
+        rise_time_s=np.where(ok, rise, nan),
+        settling_time_s=np.where(ok, settle, nan),
+        steady_state_error=np.where(ok, 1.0 - y_ss, nan),
+        samples=np.where(ok, n_samples, 0),
+    )
+
+
+def simulate_step(loop: ClosedLoop, n_samples: int):
+    """The unit set-point step of one closed loop (batch of one): (x(k), u(k)), k = 0 .. n-1.
+
+    Used by the plots; the recursion is (24) itself, and u(k) = c_c q_c + d_c (w - x).
+    """
+    a_s, b_s, c_s = (np.asarray(v).reshape(-1, *np.shape(v)[-2:]) [0] if np.ndim(v) > 2 else np.asarray(v).reshape(-1, np.shape(v)[-1])[0]
+                     for v in (loop.a_s, loop.b_s, loop.c_s))
+    m = np.shape(loop.c_c)[-1]
+    c_c = np.asarray(loop.c_c).reshape(-1, m)[0]
+    d_c = float(np.asarray(loop.d_c).reshape(-1)[0])
+    q = np.zeros(a_s.shape[0])
+    x = np.empty(n_samples)
+    u = np.empty(n_samples)
+    for k in range(n_samples):
+        x[k] = c_s @ q
+        u[k] = c_c @ q[:m] + d_c * (1.0 - x[k])
+        q = a_s @ q + b_s
+    return x, u

@@ -1,0 +1,197 @@
+"""Controller design: the PI gain at a target damping ratio and the Diophantine equation.
+
+The controller (30) Gc(z) = Kc (z - z_slow)/(z - 1): an integrator for zero steady-state
+error (18)-(21) and a zero that cancels the slow plant pole. The gain Kc is where the
+root locus of Kc b1 (z + b2/b1)/((z - 1)(z - z_fast)) first meets the constant-damping
+contour (Jury's contour, as in Fig. 5). The closed-loop poles so chosen are then put
+through the Diophantine / Sylvester equation (15)-(17), which returns R(z) and P(z).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .sampling import SampledPlant
+
+__all__ = [
+    "Controller", "REASONS", "damping_gain", "sylvester_matrix", "solve_diophantine",
+    "poly_from_roots", "design_controller", "damping_of",
+]
+
+# Why a point has no design. The sweep prints these in its status column.
+REASONS = {
+    "ok": "designed",
+    "damping_unreachable": "the root locus never reaches the target damping ratio",
+    "sylvester_singular": "the Sylvester matrix of (17) is singular (a plant zero cancels a plant pole)",
+    "degenerate_plant": "the sampled plant is degenerate (non-finite or non-positive b1, b2)",
+}
+
+_BISECTIONS = 64   # halves the bracket (0, pi) below 1e-18 rad: full double precision
+
+
+@dataclass(frozen=True)
+class Controller:
+    """The designed digital PI governor, batch-shaped.
+
+    ``r`` = [r0 .. r_{n-1}], ``p`` = [1, p1 .. p_{n-1}] as in (14); ``gain`` = Kc = r0,
+    ``zero`` = -r1/r0 (the cancelled plant pole), ``target_poles`` the 2n-1 closed-loop
+    poles put into (16), ``status`` one of REASONS' keys (NaN fields where not "ok").
+    """
+
+    damping_ratio: np.ndarray
+    gain: np.ndarray
+    zero: np.ndarray
+    r: np.ndarray
+    p: np.ndarray
+    target_poles: np.ndarray
+    sylvester: np.ndarray
+    rhs: np.ndarray
+    status: np.ndarray
+
+    @property
+    def ok(self) -> np.ndarray:
+        return self.status == "ok"
+
+
+def damping_of(z) -> np.ndarray:
+    """Damping ratio of z-plane poles: zeta = -ln|z| / |ln z| (z = e^{sT}, any T)."""
+    z = np.asarray(z, dtype=complex)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        log_z = np.log(z)
+        return -log_z.real / np.abs(log_z)
+
+
+def damping_gain(b1, b2, pole, damping_ratio):
+    """Gain K at which z^2 + (K b1 - 1 - pole) z + (pole + K b2) first has damping ``damping_ratio``.
+
+    For complex roots the locus is the circle b1 |z|^2 + 2 b2 Re z = C, C = (1 + pole) b2 + pole b1,
+    centred on the zero -b2/b1, which encloses the origin (b1 > 0, b2 >= 0, pole > 0), so it
+    is r = rho_c(theta) in polar form, rising with theta. The constant-damping contour is the
+    spiral r = exp(-kappa theta), kappa = zeta/sqrt(1 - zeta^2). F(theta) = -kappa theta - ln rho_c(theta)
+    falls strictly on (0, pi): one crossing at most, found by bisection; none when F(pi) >= 0.
+    Returns (K, z) with NaN where unreachable, and the boolean mask of reachable points.
+    """
+    b1, b2, pole, zeta = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (b1, b2, pole, damping_ratio)))
+    kappa = zeta / np.sqrt(1.0 - zeta * zeta)
+    c = (1.0 + pole) * b2 + pole * b1
+
+    def f(theta):
+        cos = np.cos(theta)
+        rho_c = (-b2 * cos + np.sqrt(b2 * b2 * cos * cos + b1 * c)) / b1
+        return -kappa * theta - np.log(rho_c)
+
+    with np.errstate(divide="ignore", invalid="ignore"):
+        reachable = f(np.pi) < 0.0
+        lo = np.zeros_like(b1)
+        hi = np.full_like(b1, np.pi)
+        for _ in range(_BISECTIONS):
+            mid = 0.5 * (lo + hi)
+            above = f(mid) > 0.0
+            lo = np.where(above, mid, lo)
+            hi = np.where(above, hi, mid)
+        theta = 0.5 * (lo + hi)
+        z = np.exp(-kappa * theta) * np.exp(1j * theta)
+        # K from the real part of the root pair: Re z = (1 + pole - K b1)/2.
+        gain = (1.0 + pole - 2.0 * z.real) / b1
+    gain = np.where(reachable, gain, np.nan)
+    # The pair for this K, from the real polynomial (so that it is exactly the closed loop's).
+    c1 = gain * b1 - 1.0 - pole
+    c0 = pole + gain * b2
+    with np.errstate(invalid="ignore"):
+        z = -0.5 * c1 + 1j * np.sqrt(np.maximum(c0 - 0.25 * c1 * c1, 0.0))
+    return gain, z, reachable
+
+
+def poly_from_roots(roots) -> np.ndarray:
+    """Monic polynomial (descending powers) from roots (batch, m): (batch, m+1), real part."""
+    roots = np.asarray(roots, dtype=complex)
+    coeffs = np.ones(roots.shape[:-1] + (1,), dtype=complex)
+    for i in range(roots.shape[-1]):
+        shifted = np.concatenate([coeffs, np.zeros_like(coeffs[..., :1])], axis=-1)
+        lagged = np.concatenate([np.zeros_like(coeffs[..., :1]), coeffs], axis=-1)
+        coeffs = shifted - roots[..., i:i + 1] * lagged
+    return coeffs.real
+
+
+def sylvester_matrix(a, b):
+    """The matrix and known part of (17) for A(z) = [1, a1..an], B(z) = [b1..bn].
+
+    Unknowns are ordered as in (17): [p_{n-1} .. p1, r_{n-1} .. r0]; row k is the
+    coefficient of z^k of P(z)A(z) + R(z)B(z) (15), k = 0 .. 2n-2. Returns (S, known)
+    with S @ x = alpha[:2n-1] - known, alpha ascending [alpha_0 .. alpha_{2n-2}].
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    n = b.shape[-1]
+    a_asc = a[..., ::-1]          # [a_n .. a1, 1]
+    b_asc = b[..., ::-1]          # [b_n .. b1]
+    size = 2 * n - 1
+    S = np.zeros(a.shape[:-1] + (size, size))
+    known = np.zeros(a.shape[:-1] + (size,))
+    for k in range(size):
+        for i in range(n - 1):            # column of P_asc[i] = p_{n-1-i}
+            j = k - i
+            if 0 <= j <= n:
+                S[..., k, i] = a_asc[..., j]
+        for i in range(n):                # column of R_asc[i] = r_{n-1-i}
+            j = k - i
+            if 0 <= j < n:
+                S[..., k, n - 1 + i] = b_asc[..., j]
+        j = k - (n - 1)                   # the monic z^{n-1} of P times A
+        if 0 <= j <= n:
+            known[..., k] = a_asc[..., j]
+    return S, known
+
+
+def solve_diophantine(a, b, alpha):
+    """Solve (17) for P(z), R(z) given D(z) = [1, alpha_{2n-2} .. alpha_0] (descending).
+
+    Returns (p, r, singular, S, rhs): p = [1, p1 .. p_{n-1}], r = [r0 .. r_{n-1}], and a mask
+    of the points whose Sylvester matrix is singular (A and B share a root), where p, r are NaN.
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    n = b.shape[-1]
+    S, known = sylvester_matrix(a, b)
+    alpha_asc = np.asarray(alpha, dtype=float)[..., ::-1][..., : 2 * n - 1]
+    rhs = alpha_asc - known
+    finite = np.all(np.isfinite(S), axis=(-2, -1)) & np.all(np.isfinite(rhs), axis=-1)
+    S_safe = np.where(finite[..., None, None], S, np.eye(2 * n - 1))
+    sv = np.linalg.svd(S_safe, compute_uv=False)
+    singular = ~finite | (sv[..., -1] <= 1e-12 * sv[..., 0])
+    S_solve = np.where(singular[..., None, None], np.eye(2 * n - 1), S_safe)
+    x = np.linalg.solve(S_solve, np.where(singular[..., None], 0.0, rhs)[..., None])[..., 0]
+    x = np.where(singular[..., None], np.nan, x)
+    p = np.concatenate([np.ones(x.shape[:-1] + (1,)), x[..., : n - 1][..., ::-1]], axis=-1)
+    r = x[..., n - 1:][..., ::-1]
+    return p, r, singular, S, rhs
+
+
+def design_controller(plant: SampledPlant, damping_ratio) -> Controller:
+    """Design the PI governor of (30)-(34) for every point of the batch."""
+    b1, b2 = plant.b[..., 0], plant.b[..., 1]
+    z_fast, z_slow = plant.poles[..., 0], plant.poles[..., 1]
+    zeta = np.broadcast_to(np.asarray(damping_ratio, dtype=float), b1.shape)
+    degenerate = ~(np.isfinite(b1) & np.isfinite(b2) & (b1 > 0.0) & (b2 >= 0.0))
+    b1s = np.where(degenerate, 1.0, b1)
+    b2s = np.where(degenerate, 0.0, b2)
+    gain, z_dom, reachable = damping_gain(b1s, b2s, z_fast, zeta)
+    # (32): the three closed-loop poles - the dominant pair and the cancelled slow pole.
+    target = np.stack([z_dom, np.conj(z_dom), z_slow + 0j], axis=-1)
+    alpha = poly_from_roots(np.where(reachable[..., None], target, 0.0))
+    p, r, singular, S, rhs = solve_diophantine(plant.a, np.stack([b1s, b2s], axis=-1), alpha)
+    status = np.full(b1.shape, "ok", dtype="<U24")
+    status = np.where(singular, "sylvester_singular", status)
+    status = np.where(~reachable, "damping_unreachable", status)
+    status = np.where(degenerate, "degenerate_plant", status)
+    bad = status != "ok"
+    p = np.where(bad[..., None], np.nan, p)
+    r = np.where(bad[..., None], np.nan, r)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zero = -r[..., 1] / r[..., 0]
+    return Controller(
+        damping_ratio=zeta, gain=r[..., 0], zero=zero, r=r, p=p,
+        target_poles=np.where(bad[..., None], np.nan, target),
+        sylvester=S, rhs=rhs, status=status)

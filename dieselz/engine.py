@@ -1,0 +1,139 @@
+"""Engine physics: the linearised model of fuel pump, combustion lag, shaft and propeller.
+
+Paper equations (1)-(5) linearised about the operating point give Gp(s) (6):
+
+    Gp(s) = Ks / ((1 + s T1) (1 + s T2))      [rpm per unit rack]
+
+Everything works on arrays with a leading batch axis; a single engine is a batch of one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["LinearModel", "linearise", "continuous_step", "open_loop_step_metrics"]
+
+RPM_PER_RAD_S = 60.0 / (2.0 * np.pi)
+
+
+@dataclass(frozen=True)
+class LinearModel:
+    """The linear engine model (6) and the coefficients of the linearised (1)-(5), SI units.
+
+    Every field is an array of the batch shape.
+    """
+
+    omega_rad_s: np.ndarray            # shaft speed at the operating point
+    dmf_drack_kg_s: np.ndarray         # (1): dm_f/dF_r = Kp omega = m_f / F_r
+    dmf_domega_kg_rad: np.ndarray      # (1): dm_f/domega = Kp F_r = m_f / omega   [kg/s per rad/s]
+    tau_c_s: np.ndarray                # (2): combustion lag alpha_v / omega
+    dpe_dmf_j_kg: np.ndarray           # (3): dP_e/dm_f = eta_bth eta_m c.v. = P_e / m_f  [W per kg/s]
+    shaft_pe_coeff: np.ndarray         # (4): eta_tr / (J omega), multiplies dP_e   [1/(J s) ... rad/s^2 per W]
+    shaft_pl_coeff: np.ndarray         # (4): 1 / (J omega), multiplies dP_l
+    dpl_domega_w_s_rad: np.ndarray     # (5): dP_l/domega = 3 K1 omega^2   [W per rad/s]
+    propeller_k1: np.ndarray           # (5): K1 = eta_tr P_e / omega^3 from the steady state [W s^3]
+    gain_rpm_per_rack: np.ndarray      # (6): Ks
+    t1_s: np.ndarray                   # (6): fast time constant, t1 < t2
+    t2_s: np.ndarray                   # (6): slow time constant
+
+    @property
+    def poles_rad_s(self) -> np.ndarray:
+        """Poles of Gp(s), shape (batch, 2): [-1/T1, -1/T2]."""
+        return np.stack([-1.0 / self.t1_s, -1.0 / self.t2_s], axis=-1)
+
+
+def linearise(rpm, power_kw, fuel_rate_kg_s, rack, inertia_kgm2,
+              transmission_efficiency, pressure_buildup_deg) -> LinearModel:
+    """Linearise (1)-(5) at the operating point (all arguments broadcast together).
+
+    Small deviations, s the Laplace variable:
+      dm_f   = (m_f/F_r) dF_r + (m_f/omega) domega                        (1)
+      dP_e   = (P_e/m_f) dm_f / (1 + s tau_c),  tau_c = alpha_v / omega   (2), (3)
+      s domega = eta_tr/(J omega) dP_e - 1/(J omega) dP_l                 (4)
+      dP_l   = 3 K1 omega^2 domega,  K1 = eta_tr P_e / omega^3             (5)
+    Eliminating dm_f, dP_e and dP_l:
+      domega [(1 + s Tm)(1 + s tau_c) - k_w] = k_F dF_r,  Tm = J omega / (dP_l/domega)
+    with k_F = eta_tr (dP_e/dm_f)(dm_f/dF_r)/(dP_l/domega) and k_w likewise with dm_f/domega,
+    which is Gp(s) (6) with Ks = k_F/(1 - k_w), T1 T2 = Tm tau_c/(1 - k_w),
+    T1 + T2 = (Tm + tau_c)/(1 - k_w).
+    """
+    rpm, power_kw, m_f, rack, J, eta, alpha_deg = np.broadcast_arrays(
+        *(np.asarray(v, dtype=float) for v in
+          (rpm, power_kw, fuel_rate_kg_s, rack, inertia_kgm2,
+           transmission_efficiency, pressure_buildup_deg)))
+    omega = rpm / RPM_PER_RAD_S
+    p_e = power_kw * 1e3
+    dmf_drack = m_f / rack
+    dmf_domega = m_f / omega
+    tau_c = np.deg2rad(alpha_deg) / omega
+    dpe_dmf = p_e / m_f
+    shaft_pe = eta / (J * omega)
+    shaft_pl = 1.0 / (J * omega)
+    k1 = eta * p_e / omega**3          # steady state of (4): P_l = eta_tr P_e
+    dpl_domega = 3.0 * k1 * omega**2
+    t_m = J * omega / dpl_domega      # shaft-propeller time constant
+    k_f = eta * dpe_dmf * dmf_drack / dpl_domega
+    k_w = eta * dpe_dmf * dmf_domega / dpl_domega   # = 1/3 for this model; kept general
+    scale = 1.0 - k_w
+    gain = k_f / scale * RPM_PER_RAD_S
+    t_sum = (t_m + tau_c) / scale
+    t_prod = t_m * tau_c / scale
+    # Roots of T^2 - t_sum T + t_prod, computed without cancellation.
+    disc = np.sqrt(np.maximum(t_sum**2 - 4.0 * t_prod, 0.0))
+    t2 = 0.5 * (t_sum + disc)
+    t1 = t_prod / t2
+    return LinearModel(
+        omega_rad_s=omega, dmf_drack_kg_s=dmf_drack, dmf_domega_kg_rad=dmf_domega,
+        tau_c_s=tau_c, dpe_dmf_j_kg=dpe_dmf, shaft_pe_coeff=shaft_pe,
+        shaft_pl_coeff=shaft_pl, dpl_domega_w_s_rad=dpl_domega, propeller_k1=k1,
+        gain_rpm_per_rack=gain, t1_s=t1, t2_s=t2)
+
+
+def continuous_step(model: LinearModel, t_s) -> np.ndarray:
+    """Unit rack-step response of Gp(s) in rpm at times ``t_s`` (shape (..., batch) broadcasting).
+
+    y(t) = Ks [1 - (T2 e^{-t/T2} - T1 e^{-t/T1}) / (T2 - T1)], written with the
+    divided difference so that T1 = T2 is exact too.
+    """
+    t = np.asarray(t_s, dtype=float)
+    t1, t2, ks = model.t1_s, model.t2_s, model.gain_rpm_per_rack
+    # 1 - y/Ks = (T2 e2 - T1 e1)/(T2 - T1) = e2 + T1 (e2 - e1)/(T2 - T1), e_i = exp(-t/T_i).
+    # With lam_i = 1/T_i, (e2 - e1)/(T2 - T1) = lam1 lam2 dd, where
+    # dd = (e2 - e1)/(lam1 - lam2) = t exp(-(lam1 + lam2) t/2) sinhc((lam1 - lam2) t/2).
+    lam1, lam2 = 1.0 / t1, 1.0 / t2
+    e2 = np.exp(-lam2 * t)
+    dd = t * np.exp(-0.5 * (lam1 + lam2) * t) * _sinhc(0.5 * (lam1 - lam2) * t)
+    return ks * (1.0 - (e2 + dd * lam2))
+
+
+def _sinhc(x):
+    x = np.asarray(x, dtype=float)
+    small = np.abs(x) < 1e-8
+    safe = np.where(small, 1.0, x)
+    return np.where(small, 1.0 + x * x / 6.0, np.sinh(safe) / safe)
+
+
+def open_loop_step_metrics(model: LinearModel, band: float = 0.02):
+    """Rise time (10 % to 90 %) and settling time (into +-band for good) of Gp(s)'s step, in s.
+
+    The response is monotone, so each is one root of y(t) = level, found by bisection to
+    full precision over the batch.
+    """
+    ks = model.gain_rpm_per_rack
+
+    def crossing(level):
+        lo = np.zeros_like(ks)
+        hi = 50.0 * (model.t1_s + model.t2_s)
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            above = continuous_step(model, mid) >= level * ks
+            hi = np.where(above, mid, hi)
+            lo = np.where(above, lo, mid)
+            if np.all(hi - lo <= 4 * np.finfo(float).eps * hi):
+                break
+        return hi
+
+    t10, t90, t_settle = crossing(0.1), crossing(0.9), crossing(1.0 - band)
+    return t90 - t10, t_settle

@@ -1,0 +1,165 @@
+"""Frequency domain: the open loop Gc(z) G(z) (26) in the w-plane (27) and its margins.
+
+z = (1 + j w)/(1 - j w), w = tan(omega T/2). The margins are computed exactly: the phase
+and gain crossovers are the positive real roots of polynomials in v = w^2 built from the
+open loop's coefficients (plus the Nyquist point z = -1, w = infinity), not a frequency grid.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from math import comb
+
+import numpy as np
+
+__all__ = ["Margins", "open_loop", "open_loop_at_w", "margins", "w_to_rad_s"]
+
+
+@dataclass(frozen=True)
+class Margins:
+    """Gain margin (dB) and phase margin (deg) with their frequencies, batch-shaped.
+
+    inf where there is no crossover (no phase crossover: infinite gain margin); the
+    frequency of a margin at the Nyquist point is w = inf, omega = pi/T.
+    """
+
+    gain_margin_db: np.ndarray
+    gain_margin_w: np.ndarray
+    gain_margin_rad_s: np.ndarray
+    phase_margin_deg: np.ndarray
+    phase_margin_w: np.ndarray
+    phase_margin_rad_s: np.ndarray
+    phase_crossovers_w: np.ndarray     # every w > 0 where the loop is real and negative (NaN-padded)
+    gain_crossovers_w: np.ndarray      # every w > 0 where |L| = 1 (NaN-padded)
+
+
+def open_loop(plant, ctrl):
+    """Numerator R B and denominator P A of Gc(z) G(z) (26), descending powers, equal length."""
+    from .closedloop import _polymul
+    num = _polymul(ctrl.r, plant.b)
+    den = _polymul(ctrl.p, plant.a)
+    pad = den.shape[-1] - num.shape[-1]
+    num = np.concatenate([np.zeros(num.shape[:-1] + (pad,)), num], axis=-1)
+    return num, den
+
+
+def _polyval(coeffs_desc, x):
+    """Horner over the last axis of coeffs; x broadcasts against coeffs[..., 0]."""
+    acc = np.zeros(np.broadcast_shapes(coeffs_desc.shape[:-1], np.shape(x)), dtype=np.result_type(coeffs_desc, x))
+    for i in range(coeffs_desc.shape[-1]):
+        acc = acc * x + coeffs_desc[..., i]
+    return acc
+
+
+def open_loop_at_w(num, den, w):
+    """L(jw) with z = (1 + jw)/(1 - jw); ``w`` (..., k) against num/den (..., m+1)."""
+    z = (1.0 + 1j * np.asarray(w, dtype=float)) / (1.0 - 1j * np.asarray(w, dtype=float))
+    return _polyval(num[..., None, :], z) / _polyval(den[..., None, :], z)
+
+
+def w_to_rad_s(w, period_s):
+    """omega = 2 atan(w)/T (27); w = inf maps to the Nyquist frequency pi/T."""
+    return 2.0 * np.arctan(w) / np.asarray(period_s, dtype=float)
+
+
+def _w_plane(coeffs_desc):
+    """Coefficients (ascending in s) of (1 - s)^m c((1 + s)/(1 - s))."""
+    m = coeffs_desc.shape[-1] - 1
+    basis = np.zeros((m + 1, m + 1))      # basis[k] = (1 + s)^k (1 - s)^(m - k), ascending
+    for k in range(m + 1):
+        plus = np.array([comb(k, i) for i in range(k + 1)], float)
+        minus = np.array([comb(m - k, i) * (-1) ** i for i in range(m - k + 1)], float)
+        basis[k] = np.convolve(plus, minus)
+    return coeffs_desc[..., ::-1] @ basis
+
+
+def _split_jw(gamma):
+    """Real and imaginary parts of sum gamma_l (j w)^l as polynomials in w (ascending)."""
+    l = np.arange(gamma.shape[-1])
+    re = np.where(l % 2 == 0, gamma * np.where((l // 2) % 2 == 0, 1.0, -1.0), 0.0)
+    im = np.where(l % 2 == 1, gamma * np.where(((l - 1) // 2) % 2 == 0, 1.0, -1.0), 0.0)
+    return re, im
+
+
+def _mul_asc(x, y):
+    out = np.zeros(x.shape[:-1] + (x.shape[-1] + y.shape[-1] - 1,))
+    for i in range(x.shape[-1]):
+        out[..., i:i + y.shape[-1]] += x[..., i:i + 1] * y
+    return out
+
+
+def _positive_real_roots(asc):
+    """Positive real roots of batched polynomials (ascending coefficients), NaN-padded, polished."""
+    asc = np.asarray(asc, dtype=float)
+    deg = asc.shape[-1] - 1
+    batch = asc.shape[:-1]
+    if deg < 1:
+        return np.full(batch + (0,), np.nan)
+    scale = np.max(np.abs(asc), axis=-1, keepdims=True)
+    scale = np.where(scale > 0, scale, 1.0)
+    c = asc / scale
+    lead = c[..., -1]
+    tiny = np.abs(lead) < 1e-14
+    lead = np.where(tiny, np.where(lead < 0, -1e-14, 1e-14), lead)
+    comp = np.zeros(batch + (deg, deg))
+    if deg > 1:
+        idx = np.arange(deg - 1)
+        comp[..., idx + 1, idx] = 1.0
+    comp[..., :, -1] = -c[..., :-1] / lead[..., None]
+    finite = np.all(np.isfinite(comp), axis=(-2, -1))
+    roots = np.linalg.eigvals(np.where(finite[..., None, None], comp, 0.0))
+    real = (np.abs(roots.imag) <= 1e-7 * np.maximum(np.abs(roots), 1e-300)) & (roots.real > 0) & finite[..., None]
+    v = np.where(real, roots.real, np.nan)
+    desc = c[..., ::-1].copy()
+    desc[..., 0] = lead
+    ddesc = desc[..., :-1] * np.arange(deg, 0, -1)
+    for _ in range(3):                          # Newton polish to full precision
+        f = _polyval(desc[..., None, :], v)
+        df = _polyval(ddesc[..., None, :], v)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            step = np.where(df != 0, f / df, 0.0)
+        v = np.where(np.abs(step) < 0.1 * np.abs(v), v - step, v)
+    return np.where(v > 0, v, np.nan)
+
+
+def margins(num, den, period_s) -> Margins:
+    """Gain and phase margins of L = num/den (descending z-polynomials of equal length)."""
+    T = np.asarray(period_s, dtype=float)
+    nr, ni = _split_jw(_w_plane(num))
+    dr, di = _split_jw(_w_plane(den))
+    # Im(N conj D) = NI DR - NR DI is odd in w: divide by w, keep even powers -> poly in v.
+    q = _mul_asc(ni, dr) - _mul_asc(nr, di)
+    phase_v = _positive_real_roots(q[..., 1::2])
+    # |N|^2 - |D|^2 is even in w -> poly in v.
+    g = _mul_asc(nr, nr) + _mul_asc(ni, ni) - _mul_asc(dr, dr) - _mul_asc(di, di)
+    gain_v = _positive_real_roots(g[..., 0::2])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        w_pc = np.sqrt(phase_v)
+        l_pc = open_loop_at_w(num, den, np.nan_to_num(w_pc, nan=1.0))
+        negative = np.isfinite(w_pc) & (l_pc.real < 0)
+        w_pc = np.where(negative, w_pc, np.nan)
+        gm_pc = np.where(negative, -20.0 * np.log10(np.abs(l_pc)), np.inf)
+        # The Nyquist point z = -1 (w = inf), where L is real.
+        l_nyq = _polyval(num, -1.0) / _polyval(den, -1.0)
+        gm_nyq = np.where(l_nyq < 0, -20.0 * np.log10(np.abs(l_nyq)), np.inf)
+        cand = np.concatenate([gm_pc, gm_nyq[..., None]], axis=-1)
+        cand_w = np.concatenate([w_pc, np.where(l_nyq < 0, np.inf, np.nan)[..., None]], axis=-1)
+        pick = np.argmin(cand, axis=-1)
+        gm = np.take_along_axis(cand, pick[..., None], axis=-1)[..., 0]
+        gm_w = np.where(np.isfinite(gm), np.take_along_axis(cand_w, pick[..., None], axis=-1)[..., 0], np.nan)
+        w_gc = np.sqrt(gain_v)
+        l_gc = open_loop_at_w(num, den, np.nan_to_num(w_gc, nan=1.0))
+        pm_all = np.where(np.isfinite(w_gc), 180.0 + np.degrees(np.angle(l_gc)), np.inf)
+        pm_all = np.where(pm_all > 180.0, pm_all - 360.0, pm_all)
+        pick = np.argmin(pm_all, axis=-1) if pm_all.shape[-1] else np.zeros(pm_all.shape[:-1], int)
+        if pm_all.shape[-1]:
+            pm = np.take_along_axis(pm_all, pick[..., None], axis=-1)[..., 0]
+            pm_w = np.where(np.isfinite(pm), np.take_along_axis(w_gc, pick[..., None], axis=-1)[..., 0], np.nan)
+        else:
+            pm = np.full(T.shape, np.inf)
+            pm_w = np.full(T.shape, np.nan)
+    return Margins(
+        gain_margin_db=gm, gain_margin_w=gm_w, gain_margin_rad_s=w_to_rad_s(gm_w, T),
+        phase_margin_deg=pm, phase_margin_w=pm_w, phase_margin_rad_s=w_to_rad_s(pm_w, T),
+        phase_crossovers_w=cand_w,
+        gain_crossovers_w=w_gc)

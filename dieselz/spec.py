@@ -1,0 +1,226 @@
+"""Engine specs: TOML in, a validated, frozen ``Spec`` out.
+
+Every problem in a file is reported at once, each naming its dotted key and the value found.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+from dataclasses import dataclass, field, replace
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - exercised on Python 3.10 only
+    import tomli as tomllib
+
+from .errors import SpecError
+
+__all__ = ["Engine", "Model", "DesignTarget", "Spec", "load_spec", "parse_spec", "MAX_SPEC_BYTES"]
+
+MAX_SPEC_BYTES = 1 << 20
+
+
+@dataclass(frozen=True)
+class Engine:
+    """[engine]: the operating point the governor is designed at."""
+
+    name: str
+    cylinders: int
+    stroke: int                  # 2 (two-stroke) or 4 (four-stroke)
+    rpm: float
+    power_kw: float
+    fuel_rate_kg_s: float
+    rack: float                  # fraction of full travel at the operating point
+    inertia_kgm2: float
+    rack_max: float = 1.0        # rack limit (e.g. a smoke or torque limiter), used by simulate
+
+
+@dataclass(frozen=True)
+class Model:
+    """[model]: the constants of (2) and (4)."""
+
+    transmission_efficiency: float = 0.98
+    pressure_buildup_deg: float = 75.0
+
+
+@dataclass(frozen=True)
+class DesignTarget:
+    """[design]: damping ratio of the dominant pair and the sampling period (None: firing interval)."""
+
+    damping_ratio: float = 0.7
+    period_s: float | None = None
+
+
+@dataclass(frozen=True)
+class Spec:
+    engine: Engine
+    model: Model = field(default_factory=Model)
+    design: DesignTarget = field(default_factory=DesignTarget)
+    source: str | None = None
+
+    def with_overrides(self, period_s=None, damping_ratio=None) -> "Spec":
+        """The spec with CLI overrides applied and checked (``--period``, ``--damping``)."""
+        problems = []
+        design = self.design
+        if period_s is not None:
+            _check_number(problems, "--period", period_s, lo=0.0, lo_open=True)
+            design = replace(design, period_s=float(period_s))
+        if damping_ratio is not None:
+            _check_number(problems, "--damping", damping_ratio, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+            design = replace(design, damping_ratio=float(damping_ratio))
+        if problems:
+            raise SpecError(problems, self.source)
+        return replace(self, design=design)
+
+    def as_dict(self) -> dict:
+        return {
+            "engine": dict(vars(self.engine)),
+            "model": dict(vars(self.model)),
+            "design": dict(vars(self.design)),
+        }
+
+
+# key: (kind, required, constraint) ; kind "int", "float", "str"
+_SCHEMA = {
+    "engine": {
+        "name": ("str", True, None),
+        "cylinders": ("int", True, ("ge", 1)),
+        "stroke": ("int", True, ("in", (2, 4))),
+        "rpm": ("float", True, ("gt", 0.0)),
+        "power_kw": ("float", True, ("gt", 0.0)),
+        "fuel_rate_kg_s": ("float", True, ("gt", 0.0)),
+        "rack": ("float", True, ("range", 0.0, 1.0)),
+        "inertia_kgm2": ("float", True, ("gt", 0.0)),
+        "rack_max": ("float", False, ("range", 0.0, 1.0)),
+    },
+    "model": {
+        "transmission_efficiency": ("float", False, ("range", 0.0, 1.0)),
+        "pressure_buildup_deg": ("float", False, ("range", 0.0, 720.0)),
+    },
+    "design": {
+        "damping_ratio": ("float", False, ("open", 0.0, 1.0)),
+        "period_s": ("float", False, ("gt", 0.0)),
+    },
+}
+_REQUIRED_SECTIONS = ("engine",)
+_CYLINDERS_MAX = 100
+
+
+def _fmt(value):
+    return repr(value) if isinstance(value, str) else str(value)
+
+
+def _check_number(problems, key, value, lo=None, hi=None, lo_open=False, hi_open=False):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        problems.append(f"{key}: must be a number (got {_fmt(value)})")
+        return False
+    if not math.isfinite(value):
+        problems.append(f"{key}: must be finite (got {value})")
+        return False
+    if lo is not None and (value <= lo if lo_open else value < lo):
+        problems.append(f"{key}: must be {'>' if lo_open else '>='} {lo:g} (got {value})")
+        return False
+    if hi is not None and (value >= hi if hi_open else value > hi):
+        problems.append(f"{key}: must be {'<' if hi_open else '<='} {hi:g} (got {value})")
+        return False
+    return True
+
+
+def _check(problems, key, kind, constraint, value):
+    if kind == "str":
+        if not isinstance(value, str) or not value.strip():
+            problems.append(f"{key}: must be a non-empty string (got {_fmt(value)})")
+            return False
+        return True
+    if kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            problems.append(f"{key}: must be an integer (got {_fmt(value)})")
+            return False
+    elif not _check_number(problems, key, value):
+        return False
+    if constraint is None:
+        return True
+    op = constraint[0]
+    if op == "ge":
+        return _check_number(problems, key, value, lo=constraint[1])
+    if op == "gt":
+        return _check_number(problems, key, value, lo=constraint[1], lo_open=True)
+    if op == "range":      # (lo, hi]
+        return _check_number(problems, key, value, lo=constraint[1], hi=constraint[2], lo_open=True)
+    if op == "open":       # (lo, hi)
+        return _check_number(problems, key, value, lo=constraint[1], hi=constraint[2], lo_open=True, hi_open=True)
+    if op == "in" and value not in constraint[1]:
+        problems.append(f"{key}: must be one of {', '.join(map(str, constraint[1]))} (got {value})")
+        return False
+    return True
+
+
+def parse_spec(text: str, source: str | None = None) -> Spec:
+    """Parse and validate a spec from TOML text. Raises SpecError listing every problem."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError([f"TOML syntax error: {exc}"], source) from None
+    problems: list[str] = []
+    values: dict[str, dict] = {}
+    for section in data:
+        if section not in _SCHEMA:
+            problems.append(f"{section}: unknown section (expected one of {', '.join(_SCHEMA)})")
+    for section, keys in _SCHEMA.items():
+        table = data.get(section)
+        if table is None:
+            if section in _REQUIRED_SECTIONS:
+                problems.append(f"{section}: missing section [{section}]")
+            values[section] = {}
+            continue
+        if not isinstance(table, dict):
+            problems.append(f"{section}: must be a table [{section}] (got {_fmt(table)})")
+            values[section] = {}
+            continue
+        got = {}
+        for key in table:
+            if key not in keys:
+                problems.append(f"{section}.{key}: unknown key (expected one of {', '.join(keys)})")
+        for key, (kind, required, constraint) in keys.items():
+            dotted = f"{section}.{key}"
+            if key not in table:
+                if required:
+                    problems.append(f"{dotted}: missing required key")
+                continue
+            value = table[key]
+            if _check(problems, dotted, kind, constraint, value):
+                got[key] = float(value) if kind == "float" else value
+        values[section] = got
+    eng = values["engine"]
+    if "cylinders" in eng and eng["cylinders"] > _CYLINDERS_MAX:
+        problems.append(f"engine.cylinders: must be <= {_CYLINDERS_MAX} (got {eng['cylinders']})")
+    if "rack" in eng and "rack_max" in eng and eng["rack"] > eng["rack_max"]:
+        problems.append(f"engine.rack_max: must be >= engine.rack = {eng['rack']} (got {eng['rack_max']})")
+    if problems:
+        raise SpecError(problems, source)
+    return Spec(engine=Engine(**eng), model=Model(**values["model"]),
+                design=DesignTarget(**values["design"]), source=source)
+
+
+def load_spec(path) -> Spec:
+    """Read and validate a spec file. Raises SpecError (missing, unreadable, not UTF-8, too big, invalid)."""
+    name = os.fspath(path)
+    if not os.path.exists(name):
+        raise SpecError(["no such file"], name)
+    if os.path.isdir(name):
+        raise SpecError(["is a directory, not a spec file"], name)
+    try:
+        with open(name, "rb") as fh:
+            raw = fh.read(MAX_SPEC_BYTES + 1)
+    except OSError as exc:
+        raise SpecError([f"cannot read: {exc.strerror}"], name) from None
+    if len(raw) > MAX_SPEC_BYTES:
+        raise SpecError([f"file is larger than {MAX_SPEC_BYTES} bytes; not an engine spec"], name)
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        raise SpecError([f"not valid UTF-8 (byte {exc.start}, line {line})"], name) from None
+    return parse_spec(text, name)
