@@ -235,3 +235,23 @@ def simulate_step(loop: ClosedLoop, n_samples: int):
         u[k] = c_c @ q[:m] + d_c * (1.0 - x[k])
         q = a_s @ q + b_s
     return x, u
+
+
+def intersample_step(model, plant, loop, t_s):
+    """Continuous shaft speed (rpm) of the closed-loop unit set-point step at times ``t_s``.
+
+    The plant Gp(s) (6) driven by the held rack u(k) (the ZOH of (7)): by superposition,
+    x(t) = sum_k (u(k) - u(k-1)) y(t - kT), y the continuous unit-step response of Gp(s).
+    Batch of one; ``t_s`` a 1-D array. At t = kT it equals the sampled x(k).
+    """
+    from .engine import continuous_step
+    t = np.asarray(t_s, dtype=float)
+    T = float(np.ravel(plant.period_s)[0])
+    n = int(np.ceil(t.max() / T)) + 1 if t.size else 1
+    _, u = simulate_step(loop, n)
+    du = np.diff(np.concatenate([[0.0], u]))
+    k = np.arange(n)
+    lag = t[:, None] - k[None, :] * T
+    one = type(model)(**{f: np.ravel(getattr(model, f))[:1] for f in model.__dataclass_fields__})
+    y = np.where(lag > 0, continuous_step(one, np.maximum(lag, 0.0)), 0.0)
+    return y @ du

@@ -195,3 +195,20 @@ def design_controller(plant: SampledPlant, damping_ratio) -> Controller:
         damping_ratio=zeta, gain=r[..., 0], zero=zero, r=r, p=p,
         target_poles=np.where(bad[..., None], np.nan, target),
         sylvester=S, rhs=rhs, status=status)
+
+
+def root_locus(plant: SampledPlant, ctrl: Controller, gains) -> np.ndarray:
+    """Closed-loop poles of Kc (z - z_slow)/(z - 1) G(z) for each gain in ``gains``.
+
+    Batch of one; returns (len(gains), 3) complex: the roots of
+    (z - 1) A(z) + K (z - z_slow) B(z), the locus of Fig. 5 (the cancelled pole stays put).
+    """
+    a = np.ravel(plant.a)[:3]
+    b = np.ravel(plant.b)[:2]
+    z_slow = float(np.ravel(plant.poles)[1])
+    pa = np.polymul([1.0, -1.0], a)
+    rb = np.polymul([1.0, -z_slow], b)
+    out = []
+    for k in np.asarray(gains, dtype=float):
+        out.append(np.sort_complex(np.roots(np.polyadd(pa, k * rb))))
+    return np.array(out)

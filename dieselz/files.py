@@ -1,0 +1,42 @@
+"""Atomic output files: write to a temporary file beside the target, then rename.
+
+A failed or interrupted run never leaves a truncated file behind, and a re-run replaces
+the old file whole.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+
+__all__ = ["atomic_writer", "write_text", "write_bytes"]
+
+
+@contextlib.contextmanager
+def atomic_writer(path, mode="w", encoding="utf-8", newline=None):
+    """Open a temporary file in ``path``'s directory; rename it onto ``path`` on success."""
+    path = os.fspath(path)
+    directory = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=directory)
+    try:
+        kwargs = {} if "b" in mode else {"encoding": encoding, "newline": newline}
+        with os.fdopen(fd, mode, **kwargs) as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def write_text(path, text: str) -> None:
+    with atomic_writer(path, "w") as fh:
+        fh.write(text)
+
+
+def write_bytes(path, data: bytes) -> None:
+    with atomic_writer(path, "wb") as fh:
+        fh.write(data)
