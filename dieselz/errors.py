@@ -4,7 +4,7 @@ The CLI maps them to exit codes: SpecError -> 2 (bad input), DesignError -> 2 wh
 single design is impossible for the given inputs, RequirementFailed -> 1.
 """
 
-__all__ = ["DieselzError", "SpecError", "DesignError", "RequirementFailed"]
+__all__ = ["DieselzError", "SpecError", "DesignError", "RequirementFailed", "OutputError"]
 
 
 class DieselzError(Exception):
@@ -31,3 +31,7 @@ class DesignError(DieselzError):
 
 class RequirementFailed(DieselzError):
     """A ``--require`` gate was violated."""
+
+
+class OutputError(DieselzError):
+    """An output file or directory cannot be written (exit 2: fix the path or permissions)."""

@@ -1,0 +1,201 @@
+"""The dieselz command line: a thin layer over the library.
+
+Exit codes: 0 success; 1 a requested requirement (--require) failed; 2 bad input or usage
+(message on stderr, no traceback); 3 an unexpected internal error (one line; --debug shows
+the traceback). This module imports click and the standard library only: numpy, scipy and
+matplotlib are imported inside the commands that need them, so `dieselz --help` is instant.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import sys
+import traceback
+
+import click
+
+from .errors import DesignError, DieselzError, OutputError, RequirementFailed, SpecError
+
+EXIT_REQUIREMENT = 1
+EXIT_BAD_INPUT = 2
+EXIT_BUG = 3
+
+
+def _err(message: str) -> None:
+    click.echo(message, err=True)
+
+
+def _report_spec_error(exc: SpecError) -> None:
+    source = f"{exc.source}: " if exc.source else ""
+    for problem in exc.problems:
+        _err(f"dieselz: error: {source}{problem}")
+
+
+class _Group(click.Group):
+    """Maps the library's exceptions to exit codes for every subcommand."""
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except (click.exceptions.ClickException, click.exceptions.Exit, click.exceptions.Abort):
+            raise
+        except SpecError as exc:
+            _report_spec_error(exc)
+            ctx.exit(EXIT_BAD_INPUT)
+        except (DesignError, OutputError) as exc:
+            _err(f"dieselz: error: {exc}")
+            ctx.exit(EXIT_BAD_INPUT)
+        except RequirementFailed as exc:
+            _err(f"dieselz: requirement failed: {exc}")
+            ctx.exit(EXIT_REQUIREMENT)
+        except KeyboardInterrupt:
+            _err("dieselz: interrupted")
+            ctx.exit(130)
+        except DieselzError as exc:
+            _err(f"dieselz: error: {exc}")
+            ctx.exit(EXIT_BAD_INPUT)
+        except Exception as exc:  # a bug: one line, the traceback under --debug
+            if (ctx.obj or {}).get("debug") or os.environ.get("DIESELZ_DEBUG"):
+                traceback.print_exc()
+            _err(f"dieselz: internal error (a bug, please report it): {type(exc).__name__}: {exc}"
+                 + ("" if (ctx.obj or {}).get("debug") else "  [--debug shows the traceback]"))
+            ctx.exit(EXIT_BUG)
+
+
+def debug_option(f):
+    """``--debug`` on a subcommand as well as on the group."""
+
+    def callback(ctx, _param, value):
+        if value:
+            ctx.ensure_object(dict)["debug"] = True
+            root = ctx.find_root()
+            root.ensure_object(dict)["debug"] = True
+        return value
+
+    return click.option("--debug", is_flag=True, expose_value=False, is_eager=True, callback=callback,
+                        help="Show the traceback of an internal error.")(f)
+
+
+def spec_overrides(f):
+    """``--period`` and ``--damping``, which override the spec's [design] table."""
+    f = click.option("--damping", type=float, default=None, metavar="ZETA",
+                     help="Target damping ratio of the dominant closed-loop pair, 0 < ZETA < 1 "
+                          "(overrides design.damping_ratio).")(f)
+    f = click.option("--period", type=float, default=None, metavar="SECONDS",
+                     help="Sampling period (overrides design.period_s; default: the firing interval).")(f)
+    return f
+
+
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="dieselz")
+@click.option("--debug", is_flag=True, help="Show the traceback of an internal error.")
+@click.pass_context
+def main(ctx, debug):
+    """Digital speed governors for marine diesel engines, sampled at the firing interval.
+
+    After M. Mosleh, "Discretized model of Diesel engine including sampling effect due to
+    fuel injection". Exit codes: 0 ok, 1 a --require failed, 2 bad input, 3 internal error.
+    """
+    ctx.ensure_object(dict)["debug"] = debug
+
+
+def _out_dir(spec_path: str, out: str | None) -> str:
+    if out is not None:
+        return out
+    stem = os.path.splitext(os.path.basename(spec_path))[0]
+    return os.path.join("out", stem)
+
+
+def _make_dir(path: str) -> None:
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"cannot create output directory {path}: {exc.strerror}") from None
+    if not os.access(path, os.W_OK):
+        raise OutputError(f"cannot write to output directory {path}: permission denied")
+
+
+@main.command()
+@click.argument("spec_file", metavar="FILE", type=click.Path(dir_okay=True))
+@spec_overrides
+@click.option("--out", "out", type=click.Path(file_okay=False), default=None, metavar="DIR",
+              help="Output directory (default: out/<file stem>/).")
+@click.option("--json", "as_json", is_flag=True, help="Print the JSON report on stdout, and nothing else.")
+@click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
+@debug_option
+def design(spec_file, period, damping, out, as_json, no_plots):
+    """Design the digital PI governor of the engine in FILE.
+
+    Linearises the engine (1)-(6), samples it with a zero-order hold at the firing
+    interval (or --period) (7)-(12), puts the controller's zero on the slow plant pole and
+    sets the gain where the root locus meets the target damping ratio, solves the
+    Diophantine equation (15)-(17), and reports the closed loop, its w-plane margins and its
+    step response. Writes report.md, report.json and (unless --no-plots) step.png, bode.png,
+    rootlocus.png and openloop.png into DIR. Prints a summary, or with --json the JSON report.
+    """
+    from .files import write_text
+    from .pipeline import design as run_design
+    from .report import design_report, summary, to_json, to_markdown
+    from .spec import load_spec
+
+    spec = load_spec(spec_file).with_overrides(period_s=period, damping_ratio=damping)
+    result = run_design(spec)
+    out_dir = _out_dir(spec_file, out)
+    _make_dir(out_dir)
+    files = []
+    try:
+        if not no_plots:
+            from .plots import write_design_plots
+            files += [str(p) for p in write_design_plots(result, out_dir)]
+        md_path = os.path.join(out_dir, "report.md")
+        json_path = os.path.join(out_dir, "report.json")
+        files += [md_path, json_path]
+        report = design_report(result, files)
+        write_text(md_path, to_markdown(report))
+        text = to_json(report)
+        write_text(json_path, text)
+    except OSError as exc:
+        raise OutputError(f"cannot write into {out_dir}: {exc.strerror or exc}") from None
+    if as_json:
+        click.echo(text, nl=False)
+    else:
+        click.echo(summary(report), nl=False)
+    for f in files:
+        _err(f"wrote {f}")
+
+
+@main.command()
+@click.argument("spec_files", metavar="FILE...", nargs=-1, required=True, type=click.Path())
+@debug_option
+def validate(spec_files):
+    """Check engine specs and print every problem.
+
+    Each FILE is parsed and validated (unknown keys, wrong types, missing keys, non-physical
+    values, TOML syntax with line and column), then designed at its own [design] settings to
+    check that a governor exists. Prints "FILE: ok" for a good one; every problem of a bad one
+    goes to stderr. Exit 0 when all are good, 2 otherwise.
+    """
+    from .spec import load_spec
+
+    bad = 0
+    for path in spec_files:
+        try:
+            spec = load_spec(path)
+            from .pipeline import design as run_design
+            run_design(spec)
+        except SpecError as exc:
+            bad += 1
+            _report_spec_error(exc)
+            continue
+        except DesignError as exc:
+            bad += 1
+            _err(f"dieselz: error: {path}: {exc}")
+            continue
+        click.echo(f"{path}: ok ({spec.engine.name})")
+    if bad:
+        _err(f"dieselz: {bad} of {len(spec_files)} spec(s) invalid")
+        raise click.exceptions.Exit(EXIT_BAD_INPUT)
+
+
+# Commands below are added by the sweep (issue 3) and simulate (issue 4) work.

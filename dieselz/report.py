@@ -1,0 +1,294 @@
+"""Reports: the design as a JSON-ready dict, as Markdown, and as a short terminal summary.
+
+Reads the pipeline's result objects only; every number is one the pipeline computed.
+JSON: SI units, complex numbers as [re, im], polynomials in the paper's notation,
+non-finite values (an infinite margin) as null.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+
+from .design import REASONS, damping_of
+
+__all__ = ["design_report", "to_json", "to_markdown", "summary"]
+
+
+def _num(x):
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _arr(a):
+    a = np.asarray(a)
+    if np.iscomplexobj(a):
+        return [[_num(v.real), _num(v.imag)] for v in a.ravel()] if a.ndim <= 1 else [_arr(r) for r in a]
+    if a.ndim == 0:
+        return _num(a)
+    return [_arr(r) for r in a] if a.ndim > 1 else [_num(v) for v in a]
+
+
+def design_report(d, files=()) -> dict:
+    """The JSON report of a Design (batch of one)."""
+    i = 0
+    m, pl, c, lp, mg, st = d.model, d.plant, d.controller, d.loop, d.margins, d.step
+    spec = d.spec
+    g = lambda field: np.ravel(field)[i]  # noqa: E731
+    row = lambda field: np.asarray(field)[i]  # noqa: E731
+    report = {
+        "engine": dict(vars(spec.engine)) if spec else {},
+        "spec": {
+            "source": spec.source if spec else None,
+            "model": dict(vars(spec.model)) if spec else {},
+            "design": dict(vars(spec.design)) if spec else {},
+        },
+        "model": {
+            "omega_rad_s": _num(g(m.omega_rad_s)),
+            "tau_c_s": _num(g(m.tau_c_s)),
+            "gain_rpm_per_rack": _num(g(m.gain_rpm_per_rack)),
+            "t1_s": _num(g(m.t1_s)),
+            "t2_s": _num(g(m.t2_s)),
+            "poles_rad_s": _arr(row(m.poles_rad_s)),
+            "coefficients": {
+                "dmf_drack_kg_s": _num(g(m.dmf_drack_kg_s)),
+                "dmf_domega_kg_per_rad": _num(g(m.dmf_domega_kg_rad)),
+                "dpe_dmf_j_per_kg": _num(g(m.dpe_dmf_j_kg)),
+                "shaft_pe_coeff_rad_s2_per_w": _num(g(m.shaft_pe_coeff)),
+                "shaft_pl_coeff_rad_s2_per_w": _num(g(m.shaft_pl_coeff)),
+                "dpl_domega_w_s_per_rad": _num(g(m.dpl_domega_w_s_rad)),
+                "propeller_k1_w_s3": _num(g(m.propeller_k1)),
+            },
+            "open_loop_rise_time_s": _num(g(d.open_loop_rise_time_s)),
+            "open_loop_settling_time_s": _num(g(d.open_loop_settling_time_s)),
+        },
+        "sampling": {
+            "period_s": _num(g(pl.period_s)),
+            "firing_interval_s": _num(g(d.firing_interval_s)),
+            "source": "override" if bool(g(d.period_overridden)) else "firing",
+        },
+        "plant": {
+            "b": _arr(row(pl.b)),
+            "a": _arr(row(pl.a)),
+            "poles": _arr(row(pl.poles).astype(complex)),
+            "zeros": _arr(row(pl.zeros).astype(complex)),
+            "dc_gain_rpm_per_rack": _num(g(pl.dc_gain)),
+            "state_space": {"phi": _arr(row(lp.phi)), "h": _arr(row(lp.h)), "c": _arr(row(lp.c)), "d": 0.0},
+        },
+        "controller": {
+            "status": str(g(c.status)),
+            "damping_ratio_target": _num(g(c.damping_ratio)),
+            "r": _arr(row(c.r)),
+            "p": _arr(row(c.p)),
+            "gain": _num(g(c.gain)),
+            "zero": _num(g(c.zero)),
+            "sylvester": {
+                "unknowns": ["p1", "r1", "r0"],
+                "matrix": _arr(row(c.sylvester)),
+                "rhs": _arr(row(c.rhs)),
+            },
+            "target_poles": _arr(row(c.target_poles)),
+            "state_space": {"A": _arr(row(lp.a_c)), "b": _arr(row(lp.b_c)), "c": _arr(row(lp.c_c)),
+                            "d": _num(g(lp.d_c))},
+        },
+        "closed_loop": {
+            "num": _arr(row(lp.num)),
+            "den": _arr(row(lp.den)),
+            "poles": _arr(row(lp.poles)),
+            "pole_damping_ratios": _arr(damping_of(row(lp.poles))),
+            "damping_ratio": _num(g(lp.damping_ratio)),
+            "stable": bool(g(lp.stable)),
+            "state_space": {"A": _arr(row(lp.a_s)), "b": _arr(row(lp.b_s)), "c": _arr(row(lp.c_s)),
+                            "d": _num(g(lp.d_s))},
+        },
+        "margins": {
+            "gain_margin_db": _num(g(mg.gain_margin_db)),
+            "gain_margin_w": _num(g(mg.gain_margin_w)),
+            "gain_margin_rad_s": _num(g(mg.gain_margin_rad_s)),
+            "gain_margin_at_nyquist": bool(np.isinf(g(mg.gain_margin_w))),
+            "phase_margin_deg": _num(g(mg.phase_margin_deg)),
+            "phase_margin_w": _num(g(mg.phase_margin_w)),
+            "phase_margin_rad_s": _num(g(mg.phase_margin_rad_s)),
+        },
+        "step": {
+            "overshoot_pct": _num(g(st.overshoot_pct)),
+            "rise_time_s": _num(g(st.rise_time_s)),
+            "settling_time_s": _num(g(st.settling_time_s)),
+            "peak_time_s": _num(g(st.peak_time_s)),
+            "steady_state_error": _num(g(st.steady_state_error)),
+            "final_value": _num(g(st.final_value)),
+            "samples_simulated": int(g(st.samples)),
+        },
+        "files": [str(f) for f in files],
+    }
+    return report
+
+
+def to_json(report: dict) -> str:
+    return json.dumps(report, indent=2, allow_nan=False) + "\n"
+
+
+def _f(x, digits=6):
+    if x is None:
+        return "inf"
+    return f"{x:.{digits}g}"
+
+
+def _poly_z(coeffs, var="z"):
+    deg = len(coeffs) - 1
+    terms = []
+    for k, c in enumerate(coeffs):
+        if c is None or c == 0:
+            continue
+        power = deg - k
+        mono = "" if power == 0 else (var if power == 1 else f"{var}^{power}")
+        sign = "-" if c < 0 else "+"
+        mag = abs(c)
+        body = (f"{mag:.6g}" if (mag != 1 or not mono) else "") + ("·" if mono and mag != 1 else "") + mono
+        terms.append((sign, body))
+    if not terms:
+        return "0"
+    text = ("-" if terms[0][0] == "-" else "") + terms[0][1]
+    for sign, body in terms[1:]:
+        text += f" {sign} {body}"
+    return text
+
+
+def _complex(v):
+    re, im = v
+    if im is None or abs(im) < 1e-15:
+        return f"{re:.6g}"
+    return f"{re:.6g} {'+' if im >= 0 else '-'} j{abs(im):.6g}"
+
+
+def to_markdown(rep: dict) -> str:
+    """A readable margins report."""
+    e, m, s, pl, c, cl, mg, st = (rep[k] for k in ("engine", "model", "sampling", "plant", "controller",
+                                                   "closed_loop", "margins", "step"))
+    co = m["coefficients"]
+    b1, b2 = pl["b"]
+    _, a1, a2 = pl["a"]
+    r0, r1 = c["r"]
+    lines = [
+        f"# Governor design: {e.get('name', '?')}",
+        "",
+        f"Source: `{rep['spec']['source']}`. Method: M. Mosleh, *Discretized model of Diesel engine "
+        "including sampling effect due to fuel injection*; equation numbers in brackets.",
+        "",
+        "## Operating point",
+        "",
+        "| quantity | value |",
+        "|---|---|",
+        f"| cylinders, cycle | {e['cylinders']}, {e['stroke']}-stroke |",
+        f"| speed | {e['rpm']:g} rpm ({_f(m['omega_rad_s'])} rad/s) |",
+        f"| brake power | {e['power_kw']:g} kW |",
+        f"| fuel rate | {e['fuel_rate_kg_s']:g} kg/s |",
+        f"| rack | {e['rack']:g} |",
+        f"| inertia J | {e['inertia_kgm2']:g} kg m² |",
+        f"| transmission efficiency | {rep['spec']['model']['transmission_efficiency']:g} |",
+        f"| pressure build-up angle α_v | {rep['spec']['model']['pressure_buildup_deg']:g}° |",
+        "",
+        "## Linear model (1)-(6)",
+        "",
+        f"- Δm_f = {_f(co['dmf_drack_kg_s'], 5)} ΔF_r + {_f(co['dmf_domega_kg_per_rad'], 5)} Δω  (1)",
+        f"- τ_c = α_v/ω = {_f(m['tau_c_s'], 5)} s  (2)",
+        f"- ΔP_e = {_f(co['dpe_dmf_j_per_kg'], 6)} Δm_f  (3), W per kg/s",
+        f"- s Δω = {_f(co['shaft_pe_coeff_rad_s2_per_w'], 5)} ΔP_e − {_f(co['shaft_pl_coeff_rad_s2_per_w'], 5)} ΔP_l  (4)",
+        f"- ΔP_l = {_f(co['dpl_domega_w_s_per_rad'], 5)} Δω  (5), K1 = {_f(co['propeller_k1_w_s3'], 6)} W s³",
+        f"- Gp(s) = {_f(m['gain_rpm_per_rack'], 6)} / ((1 + {_f(m['t1_s'], 5)} s)(1 + {_f(m['t2_s'], 5)} s))"
+        f" rpm per unit rack  (6); poles {_f(m['poles_rad_s'][0], 5)}, {_f(m['poles_rad_s'][1], 5)} rad/s",
+        f"- open-loop step: rise time (10→90 %) {_f(m['open_loop_rise_time_s'], 4)} s,"
+        f" settling time (±2 %) {_f(m['open_loop_settling_time_s'], 4)} s",
+        "",
+        "## Sampling (7)-(12)",
+        "",
+        f"- firing interval {'2' if e['stroke'] == 2 else '4'}π/(Nω) = {_f(s['firing_interval_s'], 6)} s;"
+        f" sampling period T = {_f(s['period_s'], 6)} s ({'override' if s['source'] == 'override' else 'the firing interval'})",
+        f"- G(z) = ({_poly_z(pl['b'])}) / ({_poly_z(pl['a'])})  (29)",
+        f"- poles {', '.join(_complex(p) for p in pl['poles'])}; zero {', '.join(_complex(z) for z in pl['zeros'])};"
+        f" DC gain {_f(pl['dc_gain_rpm_per_rack'], 6)} rpm per unit rack",
+        f"- difference equation: x(k) {'+' if a1 >= 0 else '-'} {abs(a1):.6g}·x(k−1) {'+' if a2 >= 0 else '-'}"
+        f" {abs(a2):.6g}·x(k−2) = {b1:.6g}·u(k−1) + {b2:.6g}·u(k−2)",
+        "",
+        "## Controller (30)-(35)",
+        "",
+    ]
+    if c["status"] != "ok":
+        lines += [f"**No design**: {REASONS.get(c['status'], c['status'])}.", ""]
+        return "\n".join(lines) + "\n"
+    S = c["sylvester"]["matrix"]
+    rhs = c["sylvester"]["rhs"]
+    lines += [
+        f"- target damping ratio ζ = {c['damping_ratio_target']:g}; Kc = {_f(c['gain'], 7)} where the root locus "
+        "first meets the constant-damping contour",
+        f"- Gc(z) = Kc (z − {_f(c['zero'], 6)})/(z − 1) = ({r0:.6g} {'-' if r1 < 0 else '+'} {abs(r1):.6g} z⁻¹)/(1 − z⁻¹)  (34):"
+        " an integrator (18)-(21) with its zero on the slow plant pole",
+        f"- difference equation: u(k) = u(k−1) + {r0:.6g}·e(k) {'-' if r1 < 0 else '+'} {abs(r1):.6g}·e(k−1)",
+        f"- state form (35): q_c(k+1) = q_c(k) + {_f(c['state_space']['b'][0], 6)}·e(k),"
+        f"  u(k) = q_c(k) + {_f(c['state_space']['d'], 6)}·e(k)",
+        "- Sylvester system (17)/(33), unknowns [p1, r1, r0]:",
+        "",
+        "  | S | | | rhs |",
+        "  |---|---|---|---|",
+    ]
+    lines += [f"  | {S[k][0]:.6g} | {S[k][1]:.6g} | {S[k][2]:.6g} | {rhs[k]:.6g} |" for k in range(3)]
+    lines += [
+        "",
+        f"  solution p1 = {c['p'][1]:.6g}, r1 = {r1:.6g}, r0 = {r0:.6g}",
+        "",
+        "## Closed loop (24), (25)",
+        "",
+        f"- X(z)/W(z) = ({_poly_z(cl['num'])}) / ({_poly_z(cl['den'])})  (38)",
+        f"- poles {', '.join(_complex(p) for p in cl['poles'])}; damping ratios "
+        f"{', '.join(_f(z, 4) for z in cl['pole_damping_ratios'])}; dominant pair ζ = {_f(cl['damping_ratio'], 6)};"
+        f" {'stable' if cl['stable'] else 'UNSTABLE'}",
+        "- A_s (37), state [q_c, q1, q2]:",
+        "",
+        "  | | | |",
+        "  |---|---|---|",
+    ]
+    lines += ["  | " + " | ".join(f"{v:.6g}" for v in r) + " |" for r in cl["state_space"]["A"]]
+    gm_w = "w = ∞ (Nyquist)" if mg["gain_margin_at_nyquist"] else f"w = {_f(mg['gain_margin_w'], 4)}"
+    lines += [
+        "",
+        f"  b_s = [{', '.join(f'{v:.6g}' for v in cl['state_space']['b'])}],"
+        f" c_s = [{', '.join(f'{v:.6g}' for v in cl['state_space']['c'])}]",
+        "",
+        "## Margins, w-plane (26), (27)",
+        "",
+        "| margin | value | w | ω (rad/s) |",
+        "|---|---|---|---|",
+        f"| gain margin | {_f(mg['gain_margin_db'], 5)} dB | {gm_w.replace('w = ', '')} | {_f(mg['gain_margin_rad_s'], 5)} |",
+        f"| phase margin | {_f(mg['phase_margin_deg'], 5)}° | {_f(mg['phase_margin_w'], 4)} | {_f(mg['phase_margin_rad_s'], 5)} |",
+        "",
+        "## Unit set-point step",
+        "",
+        "| metric | value |",
+        "|---|---|",
+        f"| overshoot | {_f(st['overshoot_pct'], 4)} % |",
+        f"| rise time (first sample ≥ 10 % to first ≥ 90 %) | {_f(st['rise_time_s'], 4)} s |",
+        f"| settling time (±2 %, for good) | {_f(st['settling_time_s'], 4)} s |",
+        f"| peak time | {_f(st['peak_time_s'], 4)} s |",
+        f"| steady-state error | {_f(st['steady_state_error'], 3)} |",
+        "",
+    ]
+    if rep["files"]:
+        lines += ["## Files", ""] + [f"- `{f}`" for f in rep["files"]] + [""]
+    return "\n".join(lines)
+
+
+def summary(rep: dict) -> str:
+    """A few lines for the terminal."""
+    e, s, c, mg, st = (rep[k] for k in ("engine", "sampling", "controller", "margins", "step"))
+    gm_w = "Nyquist" if mg["gain_margin_at_nyquist"] else f"w={_f(mg['gain_margin_w'], 4)}"
+    return "\n".join([
+        f"{e['name']}: T = {_f(s['period_s'], 5)} s ({'override' if s['source'] == 'override' else 'firing interval'}),"
+        f" zeta = {c['damping_ratio_target']:g}",
+        f"  controller  Gc(z) = {_f(c['gain'], 6)} (z - {_f(c['zero'], 6)})/(z - 1)"
+        f"   [r0 = {_f(c['r'][0], 6)}, r1 = {_f(c['r'][1], 6)}]",
+        f"  margins     GM = {_f(mg['gain_margin_db'], 4)} dB at {gm_w}   PM = {_f(mg['phase_margin_deg'], 4)} deg at w={_f(mg['phase_margin_w'], 4)}",
+        f"  step        overshoot {_f(st['overshoot_pct'], 3)} %   rise {_f(st['rise_time_s'], 3)} s   "
+        f"settling {_f(st['settling_time_s'], 3)} s",
+    ]) + "\n"
