@@ -1,0 +1,177 @@
+"""CLI tests with click's CliRunner: happy path, --json, exit codes, bad specs, overrides."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from dieselz.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+SPEC = str(ROOT / "engines" / "5rta58.toml")
+
+GOOD = """
+[engine]
+name = "Test engine"
+cylinders = 6
+stroke = 4
+rpm = 750.0
+power_kw = 3000.0
+fuel_rate_kg_s = 0.16
+rack = 0.8
+inertia_kgm2 = 400.0
+"""
+
+
+def run(*args):
+    return CliRunner().invoke(main, list(args), catch_exceptions=False)
+
+
+def test_design_json_is_the_report_and_matches_the_paper(tmp_path):
+    res = run("design", SPEC, "--period", "0.1", "--json", "--no-plots", "--out", str(tmp_path))
+    assert res.exit_code == 0, res.stderr
+    rep = json.loads(res.stdout)           # stdout holds the JSON and nothing else
+    # The paper's (34) and margins, at its printed precision.
+    np.testing.assert_allclose(rep["controller"]["gain"], 0.04086, atol=5e-6)
+    np.testing.assert_allclose(rep["controller"]["r"][0], 0.04086, atol=5e-6)   # printed to 4 s.f.
+    np.testing.assert_allclose(rep["controller"]["r"][1], -0.0366, atol=5e-5)   # printed to 3 s.f.
+    assert rep["sampling"] == {"period_s": 0.1, "firing_interval_s": pytest.approx(2 * np.pi / (5 * 115 * np.pi / 30)),
+                               "source": "override"}
+    for key in ("engine", "model", "sampling", "plant", "controller", "closed_loop", "margins", "step", "files"):
+        assert key in rep
+    for key in ("omega_rad_s", "tau_c_s", "gain_rpm_per_rack", "t1_s", "t2_s", "poles_rad_s", "coefficients"):
+        assert key in rep["model"]
+    assert rep["model"]["t1_s"] < rep["model"]["t2_s"]
+    assert set(rep["closed_loop"]["state_space"]) == {"A", "b", "c", "d"}
+    assert rep["plant"]["a"][0] == 1.0 and len(rep["plant"]["b"]) == 2
+    assert rep["closed_loop"]["den"][0] == 1.0
+    assert rep["closed_loop"]["poles"][0] == [pytest.approx(rep["controller"]["zero"]), 0.0]
+    # Written files are listed and exist; no PNG with --no-plots.
+    names = sorted(os.path.basename(f) for f in rep["files"])
+    assert names == ["report.json", "report.md"]
+    assert json.loads((tmp_path / "report.json").read_text()) == rep
+    assert "wrote" in res.stderr and "wrote" not in res.stdout
+
+
+def test_design_summary_and_default_period(tmp_path):
+    res = run("design", SPEC, "--no-plots", "--out", str(tmp_path))
+    assert res.exit_code == 0
+    assert "Sulzer 5RTA58" in res.stdout and "firing interval" in res.stdout
+    rep = json.loads((tmp_path / "report.json").read_text())
+    assert rep["sampling"]["source"] == "firing"
+    assert rep["sampling"]["period_s"] == rep["sampling"]["firing_interval_s"]
+    assert "## Margins" in (tmp_path / "report.md").read_text()
+
+
+def test_design_writes_plots(tmp_path):
+    res = run("design", SPEC, "--out", str(tmp_path))
+    assert res.exit_code == 0, res.stderr
+    for name in ("step.png", "bode.png", "rootlocus.png", "openloop.png"):
+        data = (tmp_path / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not [p for p in os.listdir(tmp_path) if p.endswith(".tmp")]
+
+
+def test_damping_override_changes_the_design(tmp_path):
+    res = run("design", SPEC, "--damping", "0.5", "--json", "--no-plots", "--out", str(tmp_path))
+    rep = json.loads(res.stdout)
+    assert rep["spec"]["design"]["damping_ratio"] == 0.5
+    np.testing.assert_allclose(rep["closed_loop"]["damping_ratio"], 0.5, rtol=1e-9)
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--period", "0"], "--period: must be > 0"),
+    (["--period", "-1"], "--period: must be > 0"),
+    (["--damping", "1.0"], "--damping: must be < 1"),
+    (["--damping", "0"], "--damping: must be > 0"),
+    (["--period", "nan"], "--period: must be finite"),
+])
+def test_bad_overrides_exit_2(args, needle, tmp_path):
+    res = run("design", SPEC, "--no-plots", "--out", str(tmp_path), *args)
+    assert res.exit_code == 2
+    assert needle in res.stderr
+    assert "Traceback" not in res.stderr
+    assert not list(tmp_path.iterdir())     # nothing written
+
+
+def test_bad_spec_lists_every_problem(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(GOOD.replace("rpm = 750.0", "rpm = -750.0").replace("stroke = 4", "stroke = 3")
+                   .replace("rack = 0.8", "rack = 1.5") + "\n[model]\ntransmission_efficiency = 1.2\nfoo = 1\n")
+    res = run("design", str(bad), "--no-plots", "--out", str(tmp_path / "o"))
+    assert res.exit_code == 2
+    for needle in ("engine.rpm: must be > 0 (got -750.0)", "engine.stroke: must be one of 2, 4 (got 3)",
+                   "engine.rack: must be <= 1 (got 1.5)", "model.transmission_efficiency: must be <= 1 (got 1.2)",
+                   "model.foo: unknown key"):
+        assert needle in res.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_toml_syntax_error_has_line_and_column(tmp_path):
+    bad = tmp_path / "syntax.toml"
+    bad.write_text("[engine]\nname = \"x\"\nrpm = = 3\n")
+    res = run("validate", str(bad))
+    assert res.exit_code == 2
+    assert "line 3" in res.stderr and "column" in res.stderr
+
+
+def test_validate_reports_good_and_bad(tmp_path):
+    good = tmp_path / "good.toml"
+    good.write_text(GOOD)
+    res = run("validate", SPEC, str(good), str(tmp_path / "missing.toml"), str(tmp_path))
+    assert res.exit_code == 2
+    assert f"{SPEC}: ok" in res.stdout and f"{good}: ok" in res.stdout
+    assert "no such file" in res.stderr and "is a directory" in res.stderr
+    assert run("validate", SPEC, str(good)).exit_code == 0
+
+
+def test_unreachable_damping_is_exit_2(tmp_path):
+    # When the locus' break-in point lies inside the damping spiral's radius exp(-kappa pi)
+    # the target is never reached; find such a period and check the CLI says so.
+    from dieselz.pipeline import design_points
+    d = design_points(cylinders=5, stroke=2, rpm=115.0, power_kw=5963.0, fuel_rate_kg_s=0.2958, rack=0.73,
+                      inertia_kgm2=68504.8, damping_ratio=0.95, period_s=np.array([0.05, 5.0, 50.0]))
+    unreachable = [float(T) for T, s in zip(d.period_s, d.status) if s == "damping_unreachable"]
+    assert unreachable, d.status
+    res = run("design", SPEC, "--no-plots", "--damping", "0.95", "--period", str(unreachable[0]),
+              "--out", str(tmp_path))
+    assert res.exit_code == 2
+    assert "never reaches the target damping ratio" in res.stderr
+
+
+def test_unwritable_output_is_exit_2(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    res = run("design", SPEC, "--no-plots", "--out", str(blocker / "sub"))
+    assert res.exit_code == 2
+    assert "cannot create output directory" in res.stderr
+
+
+def test_internal_error_is_exit_3_with_one_line(monkeypatch, tmp_path):
+    import dieselz.pipeline
+    monkeypatch.setattr(dieselz.pipeline, "design", lambda spec: 1 / 0)
+    res = run("design", SPEC, "--no-plots", "--out", str(tmp_path))
+    assert res.exit_code == 3
+    assert "internal error" in res.stderr and "Traceback" not in res.stderr
+    res = run("--debug", "design", SPEC, "--no-plots", "--out", str(tmp_path))
+    assert res.exit_code == 3 and "Traceback" in res.stderr
+
+
+def test_cli_import_loads_no_heavy_modules():
+    code = ("import sys, dieselz.cli; heavy = [m for m in ('numpy', 'scipy', 'matplotlib') if m in sys.modules];"
+            "print(','.join(heavy))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == ""
+
+
+def test_help_runs_without_heavy_modules():
+    code = ("import sys; from click.testing import CliRunner; from dieselz.cli import main;"
+            "r = CliRunner().invoke(main, ['--help']); assert r.exit_code == 0;"
+            "print([m for m in ('numpy', 'scipy', 'matplotlib') if m in sys.modules])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
