@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._numerics import exp_dd
+
 __all__ = ["LinearModel", "linearise", "continuous_step", "open_loop_step_metrics"]
 
 RPM_PER_RAD_S = 60.0 / (2.0 * np.pi)
@@ -100,19 +102,12 @@ def continuous_step(model: LinearModel, t_s) -> np.ndarray:
     t = np.asarray(t_s, dtype=float)
     t1, t2, ks = model.t1_s, model.t2_s, model.gain_rpm_per_rack
     # 1 - y/Ks = (T2 e2 - T1 e1)/(T2 - T1) = e2 + T1 (e2 - e1)/(T2 - T1), e_i = exp(-t/T_i).
-    # With lam_i = 1/T_i, (e2 - e1)/(T2 - T1) = lam1 lam2 dd, where
-    # dd = (e2 - e1)/(lam1 - lam2) = t exp(-(lam1 + lam2) t/2) sinhc((lam1 - lam2) t/2).
+    # With lam_i = 1/T_i, (e2 - e1)/(T2 - T1) = lam1 lam2 dd, dd = (e2 - e1)/(lam1 - lam2)
+    # = t E[-lam1 t, -lam2 t], the exp divided difference (exact also at T1 = T2).
     lam1, lam2 = 1.0 / t1, 1.0 / t2
     e2 = np.exp(-lam2 * t)
-    dd = t * np.exp(-0.5 * (lam1 + lam2) * t) * _sinhc(0.5 * (lam1 - lam2) * t)
+    dd = t * exp_dd(-lam1 * t, -lam2 * t)
     return ks * (1.0 - (e2 + dd * lam2))
-
-
-def _sinhc(x):
-    x = np.asarray(x, dtype=float)
-    small = np.abs(x) < 1e-8
-    safe = np.where(small, 1.0, x)
-    return np.where(small, 1.0 + x * x / 6.0, np.sinh(safe) / safe)
 
 
 def open_loop_step_metrics(model: LinearModel, band: float = 0.02):

@@ -9,9 +9,9 @@ to rounding for any T, T1 and T2, including T1 = T2 and very fast or very slow s
 from __future__ import annotations
 
 from dataclasses import dataclass
-from math import factorial
-
 import numpy as np
+
+from ._numerics import exp_dd, exp_dd1, exp_dd2
 
 __all__ = ["SampledPlant", "firing_interval_s", "zoh"]
 
@@ -45,47 +45,6 @@ def firing_interval_s(cylinders, stroke, omega_rad_s):
     return np.pi * np.asarray(stroke, float) / (np.asarray(cylinders, float) * np.asarray(omega_rad_s, float))
 
 
-def _e1(a):
-    """E[0, a] = expm1(a)/a."""
-    small = a == 0.0
-    safe = np.where(small, 1.0, a)
-    return np.where(small, 1.0, np.expm1(safe) / safe)
-
-
-def _e_ab(a, b):
-    """E[a, b] = (e^a - e^b)/(a - b) = e^{(a+b)/2} sinhc((a-b)/2)."""
-    h = 0.5 * (a - b)
-    small = np.abs(h) < 1e-8
-    safe = np.where(small, 1.0, h)
-    sinhc = np.where(small, 1.0 + h * h / 6.0, np.sinh(safe) / safe)
-    return np.exp(0.5 * (a + b)) * sinhc
-
-
-_SERIES_TERMS = 24
-_INV_FACT = np.array([1.0 / factorial(k + 2) for k in range(_SERIES_TERMS)])
-
-
-def _e_0ab(a, b):
-    """Second divided difference E[0, a, b] of exp, for a <= b <= 0.
-
-    |a| < 1: the series sum_k h_k(a, b)/(k+2)!, h_k the complete homogeneous polynomial;
-    otherwise (E[a, b] - E[0, b]) / a, which then loses at most a small factor.
-    """
-    use_series = np.abs(a) < 1.0
-    sa = np.where(use_series, a, 0.0)
-    sb = np.where(use_series, b, 0.0)
-    h = np.ones_like(sa)
-    bk = np.ones_like(sb)
-    total = _INV_FACT[0] * h
-    for k in range(1, _SERIES_TERMS):
-        bk = bk * sb
-        h = sa * h + bk
-        total = total + _INV_FACT[k] * h
-    safe_a = np.where(use_series, -1.0, a)
-    direct = (_e_ab(a, b) - _e1(b)) / safe_a
-    return np.where(use_series, total, direct)
-
-
 def zoh(gain, t1_s, t2_s, period_s) -> SampledPlant:
     """Zero-order-hold equivalent of Ks/((1 + s T1)(1 + s T2)) at period T (9)-(12).
 
@@ -99,11 +58,11 @@ def zoh(gain, t1_s, t2_s, period_s) -> SampledPlant:
     x_fast = T / np.minimum(t1, t2)
     x_slow = T / np.maximum(t1, t2)
     a_, b_ = -x_fast, -x_slow              # a <= b <= 0
-    e_ab = _e_ab(a_, b_)
-    e_0ab = _e_0ab(a_, b_)
+    e_ab = exp_dd(a_, b_)
+    e_0ab = exp_dd2(a_, b_)
     scale = gain * x_fast * x_slow
     b1 = scale * e_0ab
-    b2 = scale * (e_ab * _e1(a_) - np.exp(a_) * e_0ab)
+    b2 = scale * (e_ab * exp_dd1(a_) - np.exp(a_) * e_0ab)
     p_fast, p_slow = np.exp(a_), np.exp(b_)
     one = np.ones_like(T)
     return SampledPlant(

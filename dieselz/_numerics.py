@@ -1,0 +1,69 @@
+"""Divided differences of the exponential, exact to rounding for any arguments.
+
+They give the zero-order-hold equivalent (sampling) and the continuous step of Gp(s)
+(engine) without the cancellation of the textbook partial fractions when T1 ~ T2, and
+without overflow when the two time constants are far apart.
+"""
+
+from __future__ import annotations
+
+from math import factorial
+
+import numpy as np
+
+__all__ = ["exp_dd1", "exp_dd", "exp_dd2"]
+
+
+def exp_dd1(a):
+    """E[0, a] = expm1(a)/a (1 at a = 0)."""
+    a = np.asarray(a, dtype=float)
+    small = a == 0.0
+    safe = np.where(small, 1.0, a)
+    return np.where(small, 1.0, np.expm1(safe) / safe)
+
+
+def exp_dd(a, b):
+    """E[a, b] = (e^a - e^b)/(a - b).
+
+    |a - b| <= 2: e^{(a+b)/2} sinhc((a-b)/2), free of cancellation; farther apart the
+    direct quotient, which then loses less than a bit (and cannot overflow in sinh).
+    """
+    a, b = np.broadcast_arrays(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
+    h = 0.5 * (a - b)
+    near = np.abs(h) <= 1.0
+    hn = np.where(near, h, 1.0)
+    tiny = np.abs(hn) < 1e-8
+    hs = np.where(tiny, 1.0, hn)
+    sinhc = np.where(tiny, 1.0 + hn * hn / 6.0, np.sinh(hs) / hs)
+    close = np.exp(0.5 * (a + b)) * sinhc
+    diff = np.where(near, 1.0, a - b)
+    with np.errstate(over="ignore", invalid="ignore"):
+        far = (np.exp(a) - np.exp(b)) / diff
+    return np.where(near, close, far)
+
+
+_SERIES_TERMS = 24
+_INV_FACT = np.array([1.0 / factorial(k + 2) for k in range(_SERIES_TERMS)])
+
+
+def exp_dd2(a, b):
+    """Second divided difference E[0, a, b] of exp, for a <= b <= 0.
+
+    |a| < 1: the series sum_k h_k(a, b)/(k+2)!, h_k the complete homogeneous polynomial
+    (24 terms: below 1e-20 relative); otherwise (E[a, b] - E[0, b]) / a, which then loses
+    at most a small factor.
+    """
+    a, b = np.broadcast_arrays(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
+    use_series = np.abs(a) < 1.0
+    sa = np.where(use_series, a, 0.0)
+    sb = np.where(use_series, b, 0.0)
+    h = np.ones_like(sa)
+    bk = np.ones_like(sb)
+    total = _INV_FACT[0] * h
+    for k in range(1, _SERIES_TERMS):
+        bk = bk * sb
+        h = sa * h + bk
+        total = total + _INV_FACT[k] * h
+    safe_a = np.where(use_series, -1.0, a)
+    direct = (exp_dd(a, b) - exp_dd1(b)) / safe_a
+    return np.where(use_series, total, direct)
