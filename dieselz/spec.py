@@ -64,11 +64,10 @@ class Spec:
         """The spec with CLI overrides applied and checked (``--period``, ``--damping``)."""
         problems = []
         design = self.design
-        if period_s is not None:
-            _check_number(problems, "--period", period_s, lo=0.0, lo_open=True)
+        if period_s is not None and _check_number(problems, "--period", period_s, lo=0.0, lo_open=True):
             design = replace(design, period_s=float(period_s))
-        if damping_ratio is not None:
-            _check_number(problems, "--damping", damping_ratio, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+        if damping_ratio is not None and _check_number(problems, "--damping", damping_ratio,
+                                                       lo=0.0, hi=1.0, lo_open=True, hi_open=True):
             design = replace(design, damping_ratio=float(damping_ratio))
         if problems:
             raise SpecError(problems, self.source)
@@ -109,6 +108,8 @@ _CYLINDERS_MAX = 100
 
 
 def _fmt(value):
+    if isinstance(value, bool):     # as written in the TOML file
+        return "true" if value else "false"
     return repr(value) if isinstance(value, str) else str(value)
 
 
@@ -116,7 +117,11 @@ def _check_number(problems, key, value, lo=None, hi=None, lo_open=False, hi_open
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         problems.append(f"{key}: must be a number (got {_fmt(value)})")
         return False
-    if not math.isfinite(value):
+    try:
+        finite = math.isfinite(value)
+    except OverflowError:           # an integer beyond the float range (TOML does not bound them)
+        finite = False
+    if not finite:
         problems.append(f"{key}: must be finite (got {value})")
         return False
     if lo is not None and (value <= lo if lo_open else value < lo):
