@@ -12,6 +12,9 @@ import tempfile
 
 __all__ = ["atomic_writer", "write_text", "write_bytes"]
 
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
 
 @contextlib.contextmanager
 def atomic_writer(path, mode="w", encoding="utf-8", newline=None):
@@ -20,6 +23,7 @@ def atomic_writer(path, mode="w", encoding="utf-8", newline=None):
     directory = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=directory)
     try:
+        os.chmod(tmp, 0o666 & ~_UMASK)     # mkstemp makes 0600; outputs get the usual mode
         kwargs = {} if "b" in mode else {"encoding": encoding, "newline": newline}
         with os.fdopen(fd, mode, **kwargs) as fh:
             yield fh

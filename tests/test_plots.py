@@ -1,0 +1,117 @@
+"""The design plots: PNG files written atomically, reproducible bytes, matplotlib kept out
+of the maths, and the sampled open-loop curve of Fig. 4 on the continuous one at t = kT."""
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from dieselz.pipeline import design, design_points
+from dieselz.spec import load_spec
+
+ROOT = Path(__file__).resolve().parents[1]
+SPEC = ROOT / "engines" / "5rta58.toml"
+NAMES = ["step.png", "bode.png", "rootlocus.png", "openloop.png"]
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def paper_design():
+    return design(load_spec(SPEC).with_overrides(period_s=0.1))
+
+
+@pytest.fixture(scope="module")
+def plotted(paper_design, tmp_path_factory):
+    """The four plots written twice, into two directories."""
+    from dieselz.plots import write_design_plots
+    first = write_design_plots(paper_design, tmp_path_factory.mktemp("first"))
+    second = write_design_plots(paper_design, tmp_path_factory.mktemp("second"))
+    return first, second
+
+
+def test_writes_four_pngs(plotted):
+    import matplotlib.image
+    first, _ = plotted
+    assert [p.name for p in first] == NAMES
+    for path in first:
+        data = path.read_bytes()
+        assert data.startswith(PNG_SIGNATURE), path
+        assert b"Software" not in data, path          # no version tag: reproducible bytes
+        height, width = matplotlib.image.imread(path).shape[:2]
+        assert width >= 800 and height >= 500, (path, width, height)
+    # nothing but the four files (no temporary left behind by the atomic writer)
+    assert sorted(os.listdir(first[0].parent)) == sorted(NAMES)
+
+
+def test_bytes_reproducible(plotted):
+    first, second = plotted
+    for a, b in zip(first, second):
+        assert a.read_bytes() == b.read_bytes(), a.name
+
+
+def test_pipeline_import_leaves_matplotlib_out_and_plots_use_no_pyplot(plotted, tmp_path):
+    """In a fresh interpreter: importing the maths (and dieselz.plots) loads no matplotlib;
+    drawing loads matplotlib but not pyplot; and the bytes equal this process's."""
+    code = f"""
+import hashlib, json, sys
+import dieselz.pipeline, dieselz.plots
+before = sorted(m for m in sys.modules if m.split(".")[0] == "matplotlib")
+from dieselz.spec import load_spec
+d = dieselz.pipeline.design(load_spec({str(SPEC)!r}).with_overrides(period_s=0.1))
+paths = dieselz.plots.write_design_plots(d, {str(tmp_path)!r})
+print(json.dumps({{"before": before,
+                  "matplotlib": "matplotlib" in sys.modules,
+                  "pyplot": "matplotlib.pyplot" in sys.modules,
+                  "sha": [hashlib.sha256(p.read_bytes()).hexdigest() for p in paths]}}))
+"""
+    env = {k: v for k, v in os.environ.items() if k != "MPLBACKEND"}
+    env["PYTHONHASHSEED"] = "12345"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, env=env, cwd=tmp_path)
+    seen = json.loads(out.stdout.strip().splitlines()[-1])
+    assert seen["before"] == []
+    assert seen["matplotlib"] and not seen["pyplot"]
+    first, _ = plotted
+    assert seen["sha"] == [hashlib.sha256(p.read_bytes()).hexdigest() for p in first]
+
+
+def test_failed_save_leaves_no_file(paper_design, tmp_path, monkeypatch):
+    from matplotlib.figure import Figure
+    from dieselz.plots import plot_bode
+
+    def broken(self, fh, **kwargs):
+        fh.write(PNG_SIGNATURE + b"half a picture")
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(Figure, "savefig", broken)
+    with pytest.raises(RuntimeError, match="disk full"):
+        plot_bode(paper_design, tmp_path / "bode.png")
+    assert os.listdir(tmp_path) == []
+
+
+def test_sweep_result_is_refused(tmp_path):
+    from dieselz.plots import plot_step
+    sweep = design_points(cylinders=5, stroke=2, rpm=[100.0, 115.0], power_kw=5963.0,
+                          fuel_rate_kg_s=0.2958, rack=0.73, inertia_kgm2=68504.8, period_s=0.1)
+    with pytest.raises(ValueError, match="holds 2"):
+        plot_step(sweep, tmp_path / "step.png")
+    assert os.listdir(tmp_path) == []
+
+
+def test_fig4_sampled_points_lie_on_the_continuous_step(paper_design):
+    """The staircase of Fig. 4 comes from the difference equation after (29); at t = kT it
+    must equal Gp(s)'s continuous step (the paper: 'identical ... in the given points')."""
+    from dieselz.engine import continuous_step
+    from dieselz.plots.design import _sampled_step
+    n = 60
+    x = _sampled_step(paper_design.plant.b[0], paper_design.plant.a[0], n)
+    t = np.arange(n) * paper_design.period_s[0]
+    y = continuous_step(paper_design.model, t[:, None])[:, 0]
+    assert_allclose(x, y, rtol=1e-10, atol=1e-9)
+    assert_allclose(x[-1], 78.767, rtol=2e-3)        # the paper's steady-state value
