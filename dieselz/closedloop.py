@@ -135,17 +135,37 @@ def close_loop(plant: SampledPlant, ctrl: Controller) -> ClosedLoop:
                       poles=poles, damping_ratio=zeta, stable=stable)
 
 
-_BLOCK = 128          # samples per vectorised block of the step simulation
+_BLOCK = 32           # samples per vectorised block of the step simulation (a power of two)
 _TAIL = 1e-10         # simulate until the transient's bound is below this fraction of final
 _MAX_SAMPLES = 1 << 22
 
 
-def _horizon(a_s, e0, c_s, stable):
-    """Samples needed until the exact modal bound sum |g_i| |lambda_i|^k < _TAIL |final|."""
-    ev, vecs = np.linalg.eig(a_s)
-    coef = np.linalg.solve(vecs, e0[..., None].astype(complex))[..., 0]
-    g = np.abs(np.einsum("...i,...ij->...j", c_s.astype(complex), vecs) * coef)
-    rho = np.max(np.abs(ev), axis=-1)
+def _horizon(poles, a_s, e0, c_s, stable):
+    """Samples needed until the exact modal bound sum |g_i| |lambda_i|^k < _TAIL |final|.
+
+    The error response c A^k e0 = sum_i g_i lambda_i^k; the g_i solve the Vandermonde
+    system of its first n samples (cheaper than eigenvectors). Points whose poles are
+    (nearly) repeated, where that system is singular, take the eigenvector route.
+    """
+    size = a_s.shape[-1]
+    lam = np.where(stable[..., None], poles, 0.0).astype(complex)
+    rows = [c_s]
+    for _ in range(size - 1):
+        rows.append(np.einsum("...i,...ij->...j", rows[-1], a_s))
+    first = np.einsum("...ki,...i->...k", np.stack(rows, axis=-2), e0)        # c A^k e0, k < n
+    gap = np.abs(lam[..., :, None] - lam[..., None, :]) + np.eye(size)
+    scale = np.maximum(np.max(np.abs(lam), axis=-1), 1e-300)
+    distinct = stable & np.all(gap > 1e-8 * scale[..., None, None], axis=(-2, -1))
+    vander = lam[..., None, :] ** np.arange(size)[:, None]
+    vander = np.where(distinct[..., None, None], vander, np.eye(size))
+    g = np.abs(np.linalg.solve(vander, first[..., None].astype(complex))[..., 0])
+    repeated = stable & ~distinct
+    if np.any(repeated):
+        ev, vecs = np.linalg.eig(a_s[repeated])
+        coef = np.linalg.solve(vecs, e0[repeated][..., None].astype(complex))[..., 0]
+        g[repeated] = np.abs(np.einsum("...i,...ij->...j", c_s[repeated].astype(complex), vecs) * coef)
+        lam[repeated] = ev
+    rho = np.max(np.abs(lam), axis=-1)
     total = np.sum(g, axis=-1)
     with np.errstate(divide="ignore", invalid="ignore"):
         k = np.log(_TAIL / np.maximum(total, 1e-300)) / np.log(np.where(rho > 0, rho, 1e-300))
@@ -154,7 +174,12 @@ def _horizon(a_s, e0, c_s, stable):
 
 
 def step_metrics(loop: ClosedLoop, period_s, band: float = 0.02) -> StepMetrics:
-    """Metrics of the unit set-point step, simulated in blocks until it has settled."""
+    """Metrics of the unit set-point step, each point simulated in blocks until it has settled.
+
+    A point runs for its own horizon (so it gets the same numbers in any batch). The
+    points are sorted by horizon, longest first, so each block works on the prefix of
+    points still running, and fast-settling points cost one block.
+    """
     a_s, b_s, c_s = loop.a_s, loop.b_s, loop.c_s
     batch = b_s.shape[:-1]
     size = b_s.shape[-1]
@@ -167,40 +192,62 @@ def step_metrics(loop: ClosedLoop, period_s, band: float = 0.02) -> StepMetrics:
     q_ss = np.linalg.solve(eye - a_ok, b_ok[..., None])[..., 0]
     y_ss = np.einsum("...i,...i->...", c_ok, q_ss)
     err = -q_ss                                  # q(0) - q_ss with q(0) = 0
-    horizon = _horizon(a_ok, err, c_ok, ok)
-    n_samples = int(min(np.nanmax(horizon, initial=1.0) + 1, _MAX_SAMPLES)) if np.any(ok) else 1
-    # H[j] = c A^j, j < BLOCK; A^BLOCK advances the error state one block.
-    rows = [c_ok]
-    for _ in range(_BLOCK - 1):
-        rows.append(np.einsum("...i,...ij->...j", rows[-1], a_ok))
-    H = np.stack(rows, axis=-2)                       # (batch, BLOCK, size)
-    a_block = np.linalg.matrix_power(a_ok, _BLOCK) if a_ok.ndim >= 2 else a_ok
-    peak = np.full(batch, -np.inf)
-    peak_k = np.zeros(batch, dtype=np.int64)
-    k10 = np.full(batch, -1, dtype=np.int64)
-    k90 = np.full(batch, -1, dtype=np.int64)
-    last_out = np.full(batch, -1, dtype=np.int64)
-    lim = band * np.abs(y_ss)
-    j = np.arange(_BLOCK)
-    for start in range(0, n_samples, _BLOCK):
-        dev = np.einsum("...ji,...i->...j", H, err)      # y(k) - y_ss
-        y = y_ss[..., None] + dev
-        k = start + j
-        bmax = np.argmax(y, axis=-1)
-        vmax = np.take_along_axis(y, bmax[..., None], axis=-1)[..., 0]
-        better = vmax > peak
-        peak = np.where(better, vmax, peak)
-        peak_k = np.where(better, start + bmax, peak_k)
-        for level, store in ((0.1, k10), (0.9, k90)):
-            hit = y >= level * y_ss[..., None]
-            first = np.argmax(hit, axis=-1)
-            found = np.any(hit, axis=-1) & (store < 0)
-            store[...] = np.where(found, start + first, store)
-        out = np.abs(dev) > lim[..., None]
-        last = _BLOCK - 1 - np.argmax(out[..., ::-1], axis=-1)
-        last_out = np.where(np.any(out, axis=-1), start + last, last_out)
-        err = np.einsum("...ij,...j->...i", a_block, err)
-        del k
+    horizon = _horizon(loop.poles, a_ok, err, c_ok, ok)
+    n_samples = np.where(ok, np.minimum(np.nan_to_num(horizon, nan=1.0) + 1, _MAX_SAMPLES), 0)
+    n_samples = n_samples.astype(np.int64)
+
+    order = np.argsort(-n_samples.ravel(), kind="stable")
+    need = n_samples.ravel()[order]             # descending
+    a = a_ok.reshape(-1, size, size)[order]
+    e = err.reshape(-1, size)[order][..., None]
+    yss = y_ss.ravel()[order]
+    lim = band * np.abs(yss)
+    count = need.size
+    peak = np.full(count, -np.inf)
+    peak_k = np.zeros(count, dtype=np.int64)
+    k10 = np.full(count, -1, dtype=np.int64)
+    k90 = np.full(count, -1, dtype=np.int64)
+    last_out = np.full(count, -1, dtype=np.int64)
+    running = int(np.count_nonzero(need > 0))
+    if running:
+        # H[:, j] = c A^j, j < BLOCK, by doubling; A^BLOCK advances the error state one block.
+        H = np.empty((running, _BLOCK, size))
+        H[:, 0] = c_ok.reshape(-1, size)[order[:running]]
+        a_block = a[:running]
+        filled = 1
+        while filled < _BLOCK:
+            H[:, filled:2 * filled] = H[:, :filled] @ a_block
+            a_block = a_block @ a_block
+            filled *= 2
+        rows = np.arange(running)
+        for start in range(0, int(need[0]), _BLOCK):
+            m = int(np.searchsorted(-need, -start, side="left"))   # points with need > start
+            idx = rows[:m]
+            dev = (H[:m] @ e[:m])[..., 0]                         # y(k) - y_ss
+            y = yss[:m, None] + dev
+            bmax = np.argmax(y, axis=-1)
+            vmax = y[idx, bmax]
+            better = vmax > peak[:m]
+            peak[:m] = np.where(better, vmax, peak[:m])
+            peak_k[:m] = np.where(better, start + bmax, peak_k[:m])
+            for level, store in ((0.1, k10), (0.9, k90)):
+                todo = store[:m] < 0
+                if not todo.any():
+                    continue
+                hit = y >= level * yss[:m, None]
+                first = np.argmax(hit, axis=-1)
+                store[:m] = np.where(todo & hit[idx, first], start + first, store[:m])
+            out = np.abs(dev) > lim[:m, None]
+            last = _BLOCK - 1 - np.argmax(out[:, ::-1], axis=-1)
+            last_out[:m] = np.where(out[idx, last], start + last, last_out[:m])
+            e[:m] = a_block[:m] @ e[:m]
+
+    def unsort(x):
+        back = np.empty_like(x)
+        back[order] = x
+        return back.reshape(batch)
+
+    peak, peak_k, k10, k90, last_out = (unsort(x) for x in (peak, peak_k, k10, k90, last_out))
     nan = np.nan
     with np.errstate(invalid="ignore", divide="ignore"):
         overshoot = np.maximum(0.0, (peak - y_ss) / y_ss) * 100.0
@@ -213,7 +260,7 @@ def step_metrics(loop: ClosedLoop, period_s, band: float = 0.02) -> StepMetrics:
         rise_time_s=np.where(ok, rise, nan),
         settling_time_s=np.where(ok, settle, nan),
         steady_state_error=np.where(ok, 1.0 - y_ss, nan),
-        samples=np.where(ok, n_samples, 0),
+        samples=n_samples,
     )
 
 

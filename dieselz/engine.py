@@ -15,7 +15,7 @@ import numpy as np
 
 from ._numerics import exp_dd
 
-__all__ = ["LinearModel", "linearise", "continuous_step", "open_loop_step_metrics"]
+__all__ = ["LinearModel", "OpenLoopStep", "linearise", "continuous_step", "open_loop_step_metrics"]
 
 RPM_PER_RAD_S = 60.0 / (2.0 * np.pi)
 
@@ -110,12 +110,23 @@ def continuous_step(model: LinearModel, t_s) -> np.ndarray:
     return ks * (1.0 - (e2 + dd * lam2))
 
 
-def open_loop_step_metrics(model: LinearModel, band: float = 0.02):
-    """Rise time (10 % to 90 %) and settling time (into +-band for good) of Gp(s)'s step, in s.
+@dataclass(frozen=True)
+class OpenLoopStep:
+    """Metrics of Gp(s)'s unit rack step (the paper's Fig. 4), s, batch-shaped.
 
-    The response is monotone, so each is one root of y(t) = level, found by bisection to
-    full precision over the batch.
+    ``rise_time_s`` is 10 % to 90 %; ``time_to_90pct_s`` is 0 to 90 %, the definition that
+    gives the paper's "rise time 2.2 s"; ``settling_time_s`` is into +-2 % for good (the
+    paper's 3.6 s is the rule of thumb 4 T2; the exact 2 % time is 3.67 s).
     """
+
+    rise_time_s: np.ndarray
+    time_to_90pct_s: np.ndarray
+    settling_time_s: np.ndarray
+
+
+def open_loop_step_metrics(model: LinearModel, band: float = 0.02) -> OpenLoopStep:
+    """The step of Gp(s) is monotone, so each metric is one root of y(t) = level, found by
+    bisection to full precision over the batch."""
     ks = model.gain_rpm_per_rack
 
     def crossing(level):
@@ -131,4 +142,4 @@ def open_loop_step_metrics(model: LinearModel, band: float = 0.02):
         return hi
 
     t10, t90, t_settle = crossing(0.1), crossing(0.9), crossing(1.0 - band)
-    return t90 - t10, t_settle
+    return OpenLoopStep(rise_time_s=t90 - t10, time_to_90pct_s=t90, settling_time_s=t_settle)

@@ -7,6 +7,7 @@ a spec through it as a batch of one.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -33,9 +34,23 @@ class Design:
     loop: ClosedLoop
     margins: Margins
     step: StepMetrics
-    open_loop_rise_time_s: np.ndarray
-    open_loop_settling_time_s: np.ndarray
     spec: Spec | None = None
+
+    @cached_property
+    def open_loop_step(self):
+        """Gp(s)'s unit rack step metrics (engine.OpenLoopStep); computed on first use, as
+        the report needs them and a sweep does not."""
+        return open_loop_step_metrics(self.model)
+
+    @property
+    def open_loop_rise_time_s(self) -> np.ndarray:
+        """10 % to 90 % rise time of Gp(s)'s unit rack step, s."""
+        return self.open_loop_step.rise_time_s
+
+    @property
+    def open_loop_settling_time_s(self) -> np.ndarray:
+        """Settling time (into +-2 % for good) of Gp(s)'s unit rack step, s."""
+        return self.open_loop_step.settling_time_s
 
     @property
     def status(self) -> np.ndarray:
@@ -69,10 +84,8 @@ def design_points(*, cylinders, stroke, rpm, power_kw, fuel_rate_kg_s, rack, ine
     num, den = open_loop(plant, ctrl)
     marg = margins(num, den, T)
     step = step_metrics(loop, T)
-    ol_rise, ol_settle = open_loop_step_metrics(model)
     return Design(model=model, firing_interval_s=firing, period_overridden=overridden,
-                  plant=plant, controller=ctrl, loop=loop, margins=marg, step=step,
-                  open_loop_rise_time_s=ol_rise, open_loop_settling_time_s=ol_settle, spec=spec)
+                  plant=plant, controller=ctrl, loop=loop, margins=marg, step=step, spec=spec)
 
 
 def design(spec: Spec) -> Design:

@@ -62,6 +62,7 @@ def design_report(d, files=()) -> dict:
                 "propeller_k1_w_s3": _num(g(m.propeller_k1)),
             },
             "open_loop_rise_time_s": _num(g(d.open_loop_rise_time_s)),
+            "open_loop_time_to_90pct_s": _num(g(d.open_loop_step.time_to_90pct_s)),
             "open_loop_settling_time_s": _num(g(d.open_loop_settling_time_s)),
         },
         "sampling": {
@@ -199,7 +200,8 @@ def to_markdown(rep: dict) -> str:
         f"- ΔP_l = {_f(co['dpl_domega_w_s_per_rad'], 5)} Δω  (5), K1 = {_f(co['propeller_k1_w_s3'], 6)} W s³",
         f"- Gp(s) = {_f(m['gain_rpm_per_rack'], 6)} / ((1 + {_f(m['t1_s'], 5)} s)(1 + {_f(m['t2_s'], 5)} s))"
         f" rpm per unit rack  (6); poles {_f(m['poles_rad_s'][0], 5)}, {_f(m['poles_rad_s'][1], 5)} rad/s",
-        f"- open-loop step: rise time (10→90 %) {_f(m['open_loop_rise_time_s'], 4)} s,"
+        f"- open-loop step: rise time (10→90 %) {_f(m['open_loop_rise_time_s'], 4)} s"
+        f" (0→90 %: {_f(m['open_loop_time_to_90pct_s'], 4)} s),"
         f" settling time (±2 %) {_f(m['open_loop_settling_time_s'], 4)} s",
         "",
         "## Sampling (7)-(12)",

@@ -384,12 +384,17 @@ def test_open_loop_settling_time_is_four_t2(d):
     assert_allclose(4.0 * one(d.model.t2_s), 3.6, rtol=0, atol=half_ulp("3.6"))
 
 
+def test_library_reports_the_papers_rise_time(d):
+    # The library reports the paper's 0 -> 90 % time beside its 10 -> 90 % rise time.
+    assert_allclose(one(d.open_loop_step.time_to_90pct_s), 2.2, rtol=0, atol=half_ulp("2.2"))
+    assert_allclose(one(d.open_loop_step.time_to_90pct_s), _crossing(d.model, 0.9), rtol=1e-10)
+
+
 @pytest.mark.xfail(strict=True, reason=(
-    "the library's open-loop rise time is 10 %->90 % (2.024 s) and its settling time the exact "
-    "2 % time (3.674 s); the paper's 2.2 s and 3.6 s are 0->90 % and 4 T2"))
-def test_library_open_loop_metrics_match_paper(d):
-    assert_allclose([one(d.open_loop_rise_time_s), one(d.open_loop_settling_time_s)], [2.2, 3.6],
-                    rtol=0, atol=half_ulp("2.2"))
+    "the library's open-loop settling time is the exact 2 % time (3.674 s, prints as 3.7); "
+    "the paper's 3.6 s is the rule of thumb 4 T2 = 3.647 s"))
+def test_library_open_loop_settling_matches_paper(d):
+    assert_allclose(one(d.open_loop_settling_time_s), 3.6, rtol=0, atol=half_ulp("3.6"))
 
 
 def test_library_open_loop_metrics_definitions(d):
