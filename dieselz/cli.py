@@ -199,3 +199,113 @@ def validate(spec_files):
 
 
 # Commands below are added by the sweep (issue 3) and simulate (issue 4) work.
+
+
+@main.command("simulate")
+@click.argument("spec_file", metavar="FILE", type=click.Path(dir_okay=True))
+@spec_overrides
+@click.option("--setpoint-step", type=float, default=0.0, metavar="RPM",
+              help="Step the speed set-point by RPM at t = 0 (e.g. 2, or -10).")
+@click.option("--load-step", type=float, default=0.0, metavar="FRACTION",
+              help="Change the propeller-law constant K1 by FRACTION at t = 1 s (0.10: +10 % "
+                   "load, a heavier sea; negative: propeller emergence; > -1).")
+@click.option("--duration", type=float, default=10.0, show_default=True, metavar="SECONDS",
+              help="Length of the run.")
+@click.option("--require", "requirements", multiple=True, metavar="EXPR",
+              help="A gate '<metric> <op> <number>', op one of >= <= > <, e.g. "
+                   "'speed_deviation_pct<=10' or 'recovery_time_s<=5'; repeatable. Exit 1 if violated.")
+@click.option("--out", "out", type=click.Path(file_okay=False), default=None, metavar="DIR",
+              help="Output directory (default: out/<file stem>/).")
+@click.option("--json", "as_json", is_flag=True, help="Print the JSON summary on stdout, and nothing else.")
+@click.option("--no-plots", is_flag=True, help="Skip sim.png.")
+@debug_option
+def simulate_command(spec_file, period, damping, setpoint_step, load_step, duration, requirements,
+                     out, as_json, no_plots):
+    """Run the designed governor on the nonlinear engine of FILE.
+
+    The engine is (1)-(5) at full scale: fuel pump m_f = Kp F_r omega, the pressure build-up
+    lag tau_c = alpha_v/omega, power (3), the shaft (4) and the propeller law (5), starting in
+    equilibrium at the operating point. The pump samples the rack at each firing (every 2 pi/N
+    or 4 pi/N rad of crank angle, so the sampling period changes with speed) and holds it; the
+    PI governor (34) runs at the same firings, its rack limited to [0, engine.rack_max]; its
+    anti-windup is conditional integration (the integrator holds while the rack is at a
+    limit). Beside it, the linear sampled model of `dieselz design` predicts the same run. Metrics: peak speed deviation, recovery time to within
+    +-1 % of the set-point, steady-state error, sampling-period range, and the largest
+    difference between nonlinear and linear speed (metric names for --require:
+    speed_deviation_rpm, speed_deviation_pct, overshoot_pct, recovery_time_s,
+    steady_state_error_rpm, sampling_period_min_s, sampling_period_max_s,
+    max_linear_difference_rpm, max_linear_difference_pct, rack_low_reached,
+    rack_high_reached, time_at_rack_limit_s). Writes sim.csv, and sim.png unless --no-plots,
+    into DIR; prints a summary, or with --json the JSON summary.
+    """
+    from .report import to_json
+    from .simulate import (check_requirements, parse_requirement, simulate, simulation_report,
+                           simulation_summary, write_csv)
+    from .spec import load_spec
+
+    spec = load_spec(spec_file).with_overrides(period_s=period, damping_ratio=damping)
+    gates = [parse_requirement(text) for text in requirements]
+    sim = simulate(spec, setpoint_step_rpm=setpoint_step, load_step=load_step, duration_s=duration)
+    out_dir = _out_dir(spec_file, out)
+    _make_dir(out_dir)
+    files = []
+    try:
+        if not no_plots:
+            from .plots.simulation import plot_simulation
+            files.append(str(plot_simulation(sim, os.path.join(out_dir, "sim.png"))))
+        csv_path = os.path.join(out_dir, "sim.csv")
+        write_csv(sim, csv_path)
+        files.append(csv_path)
+    except OSError as exc:
+        raise OutputError(f"cannot write into {out_dir}: {exc.strerror or exc}") from None
+    if as_json:
+        click.echo(to_json(simulation_report(sim, files)), nl=False)
+    else:
+        click.echo(simulation_summary(sim), nl=False)
+    for f in files:
+        _err(f"wrote {f}")
+    check_requirements(gates, sim.metric_values())
+
+
+@main.command("sweep")
+@click.argument("spec_files", metavar="FILE...", nargs=-1, required=True, type=click.Path())
+@click.option("--period", metavar="START:STOP:N|LIST", default=None,
+              help="Sampling periods, s: N values from START to STOP inclusive, or a comma list.")
+@click.option("--damping", metavar="START:STOP:N|LIST", default=None,
+              help="Target damping ratios, 0 < ZETA < 1.")
+@click.option("--load", metavar="START:STOP:N|LIST", default=None,
+              help="Fractions of the spec's operating power, along the propeller law.")
+@click.option("--format", "fmt", type=click.Choice(["table", "csv", "json"]), default=None,
+              help="Output format (default: from --output's suffix; table on a terminal, else csv).")
+@click.option("--output", "-o", type=click.Path(dir_okay=False), default=None, metavar="FILE",
+              help="Write the rows to FILE (.csv, .json or .txt) instead of stdout.")
+@click.option("--require", "requirements", multiple=True, metavar="EXPR",
+              help="'<column> <op> <number>', op one of >= <= > <; repeatable. Exit 1 if any point violates.")
+@click.option("--plot", type=click.Path(dir_okay=False), default=None, metavar="FILE.png",
+              help="Plot margins, overshoot and settling time against the swept axis.")
+@click.option("--quiet", "-q", is_flag=True, help="No progress bar and no messages on stderr (violations excepted).")
+@debug_option
+def sweep_command(spec_files, period, damping, load, fmt, output, requirements, plot, quiet):
+    """Design the governor at every point of a grid and print one row per point.
+
+    Axes are --period, --damping and --load, each START:STOP:N (N values, linear,
+    inclusive) or a comma list; several axes give every combination. --load L moves the
+    operating point along the propeller law: power L P0, rpm L^(1/3) rpm0, fuel rate L m_f0,
+    rack L^(2/3) rack0, and a rack above 1 makes a row with a reason. The period is each
+    point's firing interval unless --period is given (or the spec sets design.period_s).
+    Several FILEs are swept one after another into one table (the engine column).
+
+    Columns: engine, [load, rpm, power_kw, fuel_rate_kg_s, rack], damping_ratio, period_s,
+    controller_gain, r0, r1, gain_margin_db, gain_margin_w, phase_margin_deg,
+    phase_margin_w, overshoot_pct, rise_time_s, settling_time_s, closed_loop_stable, status.
+    A point without a design is a row whose status says why (damping_unreachable,
+    rack_above_full, ...). Each row equals `dieselz design` at the same inputs.
+
+    With --require, exit 1 when any point violates a requirement (a point without a design
+    violates all), printing the count and the worst point to stderr; exit 0 when all hold.
+    """
+    from .sweep import run_sweep
+
+    run_sweep(spec_files, period=period, damping=damping, load=load, fmt=fmt, output=output,
+              requires=requirements, plot=plot, quiet=quiet,
+              stdout=sys.stdout, stderr=sys.stderr)

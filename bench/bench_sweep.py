@@ -1,0 +1,187 @@
+"""`make bench`: dieselz's vectorised sweep against a python-control loop, side by side.
+
+1. Throughput at 100, 1,000 and 10,000 points of a period sweep of the 5RTA58 (0.02 to
+   0.6 s, damping 0.7), all the sweep's columns: dieselz's chunked core (Sweep.chunks:
+   discretisation, gain solve, Diophantine, margins, step metrics) on every point, and the
+   python-control loop (bench/pycontrol_loop.py: c2d, brentq for the gain,
+   stability_margins, step_info, one point at a time) on an evenly spaced subsample of
+   the same points, reported per point. Medians of several repeats.
+2. Chunk size: the core's throughput at several CHUNK_POINTS.
+3. Whole process: `dieselz sweep engines/5rta58.toml --period 0.02:0.6:10000 --format csv
+   --output FILE`, wall time from spawn to exit, median of several runs.
+4. Memory: a 1,000,000-point sweep (CSV streamed to /dev/null) in a subprocess; its peak
+   resident set size from getrusage(RUSAGE_CHILDREN), and its wall time.
+
+Not a test: it prints numbers. Run with .venv/bin/python bench/bench_sweep.py [--quick].
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+SPEC = ROOT / "engines" / "5rta58.toml"
+DIESELZ = Path(sys.executable).with_name("dieselz")
+sys.path.insert(0, str(HERE))
+
+from pycontrol_loop import pycontrol_point  # noqa: E402
+
+from dieselz import sweep as sw  # noqa: E402
+from dieselz.pipeline import design_points  # noqa: E402
+from dieselz.spec import load_spec  # noqa: E402
+
+PERIOD = (0.02, 0.6)
+DAMPING = 0.7
+
+
+def median_time(fn, repeats):
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def dieselz_core(spec, n):
+    sweep = sw.Sweep.from_options([spec], period=f"{PERIOD[0]}:{PERIOD[1]}:{n}", damping=str(DAMPING))
+
+    def run():
+        for _chunk in sweep.chunks():
+            pass
+    return run
+
+
+def _model_of(spec):
+    """(Ks, T1, T2) of Gp(s) (6) at the spec's operating point: the loop's plant."""
+    e, m = spec.engine, spec.model
+    model = design_points(cylinders=e.cylinders, stroke=e.stroke, rpm=e.rpm, power_kw=e.power_kw,
+                          fuel_rate_kg_s=e.fuel_rate_kg_s, rack=e.rack, inertia_kgm2=e.inertia_kgm2,
+                          transmission_efficiency=m.transmission_efficiency,
+                          pressure_buildup_deg=m.pressure_buildup_deg).model
+    return float(model.gain_rpm_per_rack[0]), float(model.t1_s[0]), float(model.t2_s[0])
+
+
+def pycontrol_loop(spec, n, sample):
+    """The python-control loop over ``sample`` evenly spaced points of the n-point sweep."""
+    index = np.unique(np.linspace(0, n - 1, min(sample, n)).round().astype(int))
+    periods = np.linspace(PERIOD[0], PERIOD[1], n)[index]
+    ks, t1, t2 = _model_of(spec)
+
+    def run():
+        for T in periods:
+            pycontrol_point(ks, t1, t2, float(T), DAMPING)
+    return run, len(periods)
+
+
+def process_wall(args, repeats):
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        subprocess.run(args, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), min(times), max(times)
+
+
+def peak_rss_mib(args):
+    """Run ``args`` in a fresh child of a fresh Python, so RUSAGE_CHILDREN is that run's alone."""
+    probe = (
+        "import resource, subprocess, sys, time\n"
+        "t0 = time.perf_counter()\n"
+        "subprocess.run(sys.argv[1:], check=True, stdout=subprocess.DEVNULL)\n"
+        "wall = time.perf_counter() - t0\n"
+        "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, wall)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", probe, *args], check=True, capture_output=True, text=True)
+    kib, wall = out.stdout.split()
+    return int(kib) / 1024.0, float(wall)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer repeats, and 100,000 points instead of 1,000,000")
+    parser.add_argument("--sample", type=int, default=100,
+                        help="points of each sweep timed with python-control (default 100)")
+    opts = parser.parse_args()
+    repeats = 3 if opts.quick else 7
+    pc_repeats = 1 if opts.quick else 3
+    big = 100_000 if opts.quick else 1_000_000
+    spec = load_spec(SPEC)
+
+    import control
+    import scipy
+    print(f"dieselz sweep benchmark: {spec.engine.name}, period {PERIOD[0]}..{PERIOD[1]} s, damping {DAMPING}")
+    print(f"python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, "
+          f"control {control.__version__}, {os.cpu_count()} CPUs, chunk {sw.CHUNK_POINTS} points")
+    print()
+
+    # Warm both up (imports, caches) before timing.
+    dieselz_core(spec, 100)()
+    pycontrol_loop(spec, 10, 10)[0]()
+
+    print(f"1. throughput, all columns; median of {repeats * pc_repeats} (dieselz) / {pc_repeats} (python-control) "
+          "runs, interleaved")
+    print(f"   python-control is timed on {opts.sample} evenly spaced points of each sweep, per point")
+    print(f"   {'points':>8} {'dieselz s':>10} {'dieselz pts/s':>14} {'pyctl pts':>9} {'pyctl s':>8} "
+          f"{'pyctl pts/s':>12} {'ratio':>8}")
+    for n in (100, 1_000, 10_000):
+        run_dz = dieselz_core(spec, n)
+        run_pc, n_pc = pycontrol_loop(spec, n, opts.sample)
+        # Interleaved, so that both see the same load on a shared machine.
+        dz, pc = [], []
+        for _ in range(pc_repeats):
+            dz += [median_time(run_dz, 1) for _ in range(repeats)]
+            pc.append(median_time(run_pc, 1))
+        t_dz, t_pc = statistics.median(dz), statistics.median(pc)
+        rate_dz, rate_pc = n / t_dz, n_pc / t_pc
+        print(f"   {n:>8} {t_dz:>10.4f} {rate_dz:>14,.0f} {n_pc:>9} {t_pc:>8.3f} {rate_pc:>12,.1f} "
+              f"{rate_dz / rate_pc:>7,.0f}x")
+    print(f"   (python-control per point: {1e3 * t_pc / n_pc:.2f} ms; dieselz per point at 10,000: "
+          f"{1e6 * t_dz / 10_000:.1f} us)")
+    stages = {}
+    for T in np.linspace(PERIOD[0], PERIOD[1], opts.sample):
+        pycontrol_point(*_model_of(spec), float(T), DAMPING, timings=stages)
+    total = sum(stages.values())
+    print("   python-control per point by stage: " + ", ".join(
+        f"{k} {1e3 * v / opts.sample:.2f} ms" for k, v in stages.items()) + f" (sum {1e3 * total / opts.sample:.2f} ms)")
+    print()
+
+    print(f"2. chunk size (dieselz core, 65,536 points, median of {repeats})")
+    for chunk in (1024, 2048, 4096, 8192, 16384):
+        sweep = sw.Sweep.from_options([spec], period=f"{PERIOD[0]}:{PERIOD[1]}:65536")
+        t = median_time(lambda: [None for _ in sweep.chunks(chunk)], max(3, repeats // 2))
+        print(f"   {chunk:>6} points/chunk: {65536 / t:>10,.0f} points/s")
+    print()
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = os.path.join(tmp, "x.csv")
+        cmd = [str(DIESELZ), "sweep", str(SPEC), "--period", f"{PERIOD[0]}:{PERIOD[1]}:10000",
+               "--format", "csv", "--output", out]
+        med, lo, hi = process_wall(cmd, repeats)
+        print(f"3. whole process: dieselz sweep {SPEC.relative_to(ROOT)} --period 0.02:0.6:10000 --format csv --output FILE")
+        print(f"   wall time median {med:.3f} s over {repeats} runs (min {lo:.3f}, max {hi:.3f}); target < 1 s")
+        start = time.perf_counter()
+        subprocess.run([sys.executable, "-c", "import numpy, click, dieselz.cli"], check=True)
+        print(f"   (of which Python start-up and imports alone: {time.perf_counter() - start:.3f} s)")
+    print()
+
+    cmd = [str(DIESELZ), "sweep", str(SPEC), "--period", f"{PERIOD[0]}:{PERIOD[1]}:{big}", "--format", "csv", "--quiet"]
+    rss, wall = peak_rss_mib(cmd)
+    print(f"4. memory: {big:,}-point sweep, CSV streamed to /dev/null")
+    print(f"   peak RSS {rss:.1f} MiB (getrusage RUSAGE_CHILDREN ru_maxrss), wall {wall:.1f} s "
+          f"({big / wall:,.0f} points/s end to end)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,163 @@
+"""The --plot figure of ``dieselz sweep``: margins, overshoot and settling time against the
+swept axis, a line per value of the other axes (and per engine), the --require limits drawn.
+
+Reads a ``dieselz.sweep.SweepTable`` only. Built on ``matplotlib.figure.Figure`` (no
+pyplot) under matplotlib's default style, saved atomically without the software tag.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from pathlib import Path
+
+import matplotlib
+import matplotlib.style
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from ..files import atomic_writer
+
+__all__ = ["plot_sweep"]
+
+DPI = 110
+_RC = {
+    "font.size": 9.0,
+    "axes.titlesize": 10.0,
+    "legend.fontsize": 8.0,
+    "legend.framealpha": 0.9,
+    "axes.grid": True,
+    "grid.alpha": 0.35,
+    "savefig.dpi": DPI,
+}
+_LIMIT = "tab:red"
+_OP_SIGNS = {">=": "≥", "<=": "≤", ">": ">", "<": "<"}
+_MAX_LABELLED = 10                 # legend entries; more lines are coloured but not all named
+
+# column -> (panel title, y label)
+PANELS = {
+    "gain_margin_db": ("Gain margin", "gain margin (dB)"),
+    "phase_margin_deg": ("Phase margin", "phase margin (deg)"),
+    "overshoot_pct": ("Overshoot of the unit set-point step", "overshoot (%)"),
+    "settling_time_s": ("Settling time (±2 %)", "settling time (s)"),
+}
+# swept column -> (axis label, short name for legends)
+AXIS_LABELS = {
+    "period_s": ("sampling period T (s)", "T = {:.4g} s"),
+    "damping_ratio": ("target damping ratio ζ", "ζ = {:.3g}"),
+    "load": ("load L (fraction of the spec's operating power, propeller law)", "L = {:.3g}"),
+}
+
+
+def _style():
+    stack = contextlib.ExitStack()
+    stack.enter_context(matplotlib.style.context("default"))
+    stack.enter_context(matplotlib.rc_context(_RC))
+    return stack
+
+
+def _x_axis(table) -> str:
+    """The swept axis with the most values (the innermost on a tie; period if none is swept)."""
+    if not table.axes:
+        return "period_s"
+    counts = [np.unique(table.columns[name]).size for name in table.axes]
+    best = max(counts)
+    return [name for name, n in zip(table.axes, counts) if n == best][-1]
+
+
+def _groups(table, x_name):
+    """(label, mask) for each combination of engine and the other swept axes, in row order."""
+    cols = table.columns
+    keys = [k for k in table.axes if k != x_name]
+    engines = np.asarray(cols["engine"]).astype(str)
+    if not engines.size:
+        return []
+    several_engines = len(set(table.engines)) > 1
+    code = np.zeros(engines.size, dtype=np.int64)
+    for part in [engines] + [np.asarray(cols[k], dtype=float) for k in keys]:
+        values, index = np.unique(part, return_inverse=True)
+        code = code * values.size + index.ravel()
+    distinct, first = np.unique(code, return_index=True)
+    groups = []
+    for c, i in sorted(zip(distinct.tolist(), first.tolist()), key=lambda ci: ci[1]):
+        bits = [str(engines[i])] if several_engines else []
+        bits += [AXIS_LABELS[k][1].format(float(cols[k][i])) for k in keys]
+        groups.append((", ".join(bits), code == c))
+    return groups
+
+
+def _fixed(table) -> str:
+    """What is not swept, for the subtitle."""
+    bits = []
+    if "damping_ratio" not in table.axes:
+        z = np.unique(table.columns.get("damping_ratio", np.array([])))
+        if z.size == 1:
+            bits.append(f"target ζ = {z[0]:.3g}")
+    if "period_s" not in table.axes:
+        bits.append("T = each point's firing interval")
+    return ", ".join(bits)
+
+
+def plot_sweep(table, requirements, path) -> Path:
+    """Write the sweep figure (PNG) to ``path``; ``requirements`` are drawn where they apply."""
+    cols = table.columns
+    x_name = _x_axis(table)
+    x_label = AXIS_LABELS.get(x_name, (x_name, ""))[0]
+    x_all = np.asarray(cols[x_name] if x_name in cols else cols["period_s"], dtype=float)
+    ok_all = np.asarray(cols["ok"], dtype=bool)
+    groups = _groups(table, x_name)
+    with _style():
+        fig = Figure(figsize=(11.0, 7.6), layout="constrained")
+        FigureCanvasAgg(fig)
+        axes = fig.subplots(2, 2, sharex=True)
+        n_lines = len(groups)
+        cmap = matplotlib.colormaps["viridis"]
+        colors = ([f"C{i}" for i in range(n_lines)] if n_lines <= 10
+                  else [cmap(i / max(n_lines - 1, 1)) for i in range(n_lines)])
+        every = max(1, math.ceil(n_lines / _MAX_LABELLED))
+        for panel, (ax, (column, (title, ylabel))) in enumerate(zip(axes.ravel(), PANELS.items())):
+            y_all = np.asarray(cols[column], dtype=float)
+            for k, ((label, mask), color) in enumerate(zip(groups, colors)):
+                x, y = x_all[mask], y_all[mask]
+                order = np.argsort(x, kind="stable")
+                x, y = x[order], np.where(np.isfinite(y[order]), y[order], np.nan)
+                # The lines are named once, in the first panel; the others name their limits.
+                show = label if panel == 0 and label and (k % every == 0 or k == n_lines - 1) else None
+                marker = "o" if x.size <= 30 else None
+                ax.plot(x, y, color=color, lw=1.3, marker=marker, ms=3.5, label=show or "_nolegend_")
+            if column == "gain_margin_db" and np.any(np.isposinf(y_all)):
+                ax.text(0.99, 0.98, "∞ (no phase crossover) not drawn", transform=ax.transAxes,
+                        ha="right", va="top", fontsize=7.5, color="0.35")
+            for req in requirements:
+                if req.column != column:
+                    continue
+                ax.axhline(req.limit, color=_LIMIT, ls="--", lw=1.2,
+                           label=f"required {_OP_SIGNS[req.op]} {req.limit:g}")
+                lo, hi = ax.get_ylim()
+                if req.lower_bound:
+                    ax.axhspan(min(lo, req.limit), req.limit, color=_LIMIT, alpha=0.07, lw=0)
+                else:
+                    ax.axhspan(req.limit, max(hi, req.limit), color=_LIMIT, alpha=0.07, lw=0)
+                ax.set_ylim(lo, hi)
+            bad = ~ok_all
+            if np.any(bad):
+                ax.plot(x_all[bad], np.zeros(np.count_nonzero(bad)), linestyle="none", marker="x",
+                        color="0.4", ms=4, transform=ax.get_xaxis_transform(), clip_on=False,
+                        label=f"no design ({np.count_nonzero(bad)} points)")
+            ax.set_title(title)
+            ax.set_ylabel(ylabel)
+            if ax in axes[-1]:
+                ax.set_xlabel(x_label)
+            handles, labels = ax.get_legend_handles_labels()
+            if labels:
+                ax.legend(loc="best")
+        names = ", ".join(dict.fromkeys(table.engines))
+        fixed = _fixed(table)
+        n_points = len(x_all)
+        fig.suptitle(f"{names}: governor sweep over {x_label.split(' (')[0]}  ({n_points} points"
+                     f"{', ' + fixed if fixed else ''})")
+        path = Path(path)
+        with atomic_writer(path, "wb") as fh:
+            fig.savefig(fh, format="png", dpi=DPI, metadata={"Software": None})
+    return path

@@ -1,0 +1,756 @@
+"""Simulation: the designed governor on the nonlinear engine (1)-(5), fuel injected at the firings.
+
+The engine at full scale, SI units (omega in rad/s, powers in W):
+
+    m_f  = Kp F_r omega,          Kp = m_f0 / (F_r0 omega0)                       (1)
+    dP_e/dt = (P_e* - P_e) / tau_c,  tau_c = alpha_v / omega,  P_e* = (P_e0/m_f0) m_f   (2), (3)
+    d/dt (J omega^2 / 2) = eta_tr P_e - P_l                                        (4)
+    P_l  = K1 omega^3,            K1 = eta_tr P_e0 / omega0^3                       (5)
+
+The lag (2) acts on the fuel-to-power path, as in the linearisation of ``dieselz.engine``, so
+the Jacobian of this right-hand side at the operating point is exactly the linear model the
+governor was designed on. The fuel pump samples the rack at each firing, every 2 pi/N
+(two-stroke) or 4 pi/N (four-stroke) rad of crank angle, and holds it until the next: the
+sampler and zero-order hold of (7). The digital governor runs crank-synchronously at the
+same events: it reads the speed at the firing and sets the rack for the interval that begins.
+
+Integration uses the crank angle as the independent variable (dt/dtheta = 1/omega), so every
+firing interval is a fixed span and the firings are exact by construction. In the angle domain
+the lag (2) is a constant-angle lag, dP_e/dtheta = (P_e* - P_e)/alpha_v. Time events (the load
+step, the end of the run) are located by the solver's root finder inside their interval.
+
+Anti-windup: conditional integration. The PI (34) is run in position form, u(k) = r0 e(k) + I(k)
+with I(k) = I(k-1) + (r0 + r1) e(k-1) (the same difference equation while the rack is free),
+and the integrator holds while the rack is at a limit and the error would drive it further
+in. The clamped incremental form u(k) = clip(u(k-1) + r0 e(k) + r1 e(k-1)) (back-calculation
+with full tracking) was tried too: it resets the integrator against the proportional kick at
+a limit, so on the 5RTA58 it recovered a +10 rpm step in 1.17 s against 0.86 s here.
+
+Alongside, the linear prediction of the same run: the linear model of ``dieselz.engine``
+(the one G(z) was sampled from) in state space with the same PI at the design period and no
+limits, solved exactly between its samples, including the load step as a power deficit
+dK1 omega0^3 in the shaft equation (4) (see ``linear_prediction``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .engine import RPM_PER_RAD_S, LinearModel
+from .errors import DieselzError, RequirementFailed, SpecError
+
+__all__ = [
+    "ANTI_WINDUP", "EngineConstants", "engine_constants", "engine_derivatives",
+    "linear_matrices", "PIGovernor", "Trajectory", "ResponseMetrics", "EnergyBalance", "Simulation",
+    "simulate", "linear_prediction", "response_metrics", "METRICS",
+    "METRIC_DOCS", "parse_requirement", "check_requirements", "SimulationError",
+    "CSV_COLUMNS", "write_csv", "simulation_report", "simulation_summary",
+]
+
+ANTI_WINDUP = ("conditional integration: the PI (34) in position form u(k) = r0 e(k) + I(k), "
+               "I(k) = I(k-1) + (r0 + r1) e(k-1), rack = clip(rack0 + u(k)); the integrator "
+               "holds while the rack is at a limit and the error would drive it further in")
+
+RECOVERY_BAND = 0.01          # +-1 % of the set-point, the class-rule recovery band
+POINTS_PER_FIRING = 16        # output points per firing interval (uniform in crank angle)
+MAX_FIRINGS = 200_000         # a guard against an absurd --duration
+DEFAULT_RTOL = 1e-10
+
+
+class SimulationError(DieselzError):
+    """The simulation cannot run: the designed controller is not a PI, or the ODE solver failed."""
+
+
+@dataclass(frozen=True)
+class EngineConstants:
+    """The constants of the nonlinear (1)-(5) from the spec's operating point, SI units."""
+
+    omega0_rad_s: float
+    rack0: float
+    fuel_rate0_kg_s: float
+    power0_w: float
+    pump_kg_rad: float                 # (1): Kp = m_f0/(F_r0 omega0), kg of fuel per rad per unit rack
+    power_per_fuel_j_kg: float         # (3): eta_bth eta_m c.v. = P_e0/m_f0
+    lag_angle_rad: float               # (2): alpha_v
+    inertia_kgm2: float
+    transmission_efficiency: float
+    propeller_k1_w_s3: float           # (5): K1 = eta_tr P_e0/omega0^3
+    firing_angle_rad: float            # 2 pi/N (two-stroke), 4 pi/N (four-stroke)
+    rack_min: float
+    rack_max: float
+
+    @property
+    def rpm0(self) -> float:
+        return self.omega0_rad_s * RPM_PER_RAD_S
+
+
+def engine_constants(spec) -> EngineConstants:
+    """Constants of (1)-(5) for a ``Spec``, with K1 from the steady state of (4)."""
+    e, m = spec.engine, spec.model
+    omega0 = e.rpm / RPM_PER_RAD_S
+    p0 = e.power_kw * 1e3
+    return EngineConstants(
+        omega0_rad_s=omega0, rack0=e.rack, fuel_rate0_kg_s=e.fuel_rate_kg_s, power0_w=p0,
+        pump_kg_rad=e.fuel_rate_kg_s / (e.rack * omega0),
+        power_per_fuel_j_kg=p0 / e.fuel_rate_kg_s,
+        lag_angle_rad=math.radians(m.pressure_buildup_deg),
+        inertia_kgm2=e.inertia_kgm2, transmission_efficiency=m.transmission_efficiency,
+        propeller_k1_w_s3=m.transmission_efficiency * p0 / omega0**3,
+        firing_angle_rad=math.pi * e.stroke / e.cylinders,
+        rack_min=0.0, rack_max=e.rack_max)
+
+
+def engine_derivatives(omega, power_w, rack, k1, c: EngineConstants):
+    """Time derivatives of (omega, P_e) by (1)-(5): (domega/dt, dP_e/dt, m_f, P_l).
+
+    ``rack`` is the held rack, ``k1`` the propeller constant in force. Broadcasts.
+    """
+    fuel = c.pump_kg_rad * rack * omega                                   # (1)
+    target = c.power_per_fuel_j_kg * fuel                                 # (3)
+    dpower = (target - power_w) * omega / c.lag_angle_rad                 # (2): tau_c = alpha_v/omega
+    load = k1 * omega**3                                                  # (5)
+    domega = (c.transmission_efficiency * power_w - load) / (c.inertia_kgm2 * omega)   # (4)
+    return domega, dpower, fuel, load
+
+
+def _angle_rhs(c: EngineConstants, rack: float, k1: float):
+    """d/dtheta of y = [t, omega, P_e, E_shaft, E_load, m_fuel]: the time derivatives / omega."""
+    eta = c.transmission_efficiency
+
+    def rhs(_theta, y):
+        omega, power = y[1], y[2]
+        domega, dpower, fuel, load = engine_derivatives(omega, power, rack, k1, c)
+        inv = 1.0 / omega
+        return np.array([inv, domega * inv, dpower * inv, eta * power * inv, load * inv, fuel * inv])
+
+    return rhs
+
+
+def linear_matrices(model: LinearModel):
+    """The linear model of ``dieselz.engine`` in state space, batch of one: (A, B, P_e0).
+
+    State x = [domega (rad/s), dP_e/P_e0], inputs v = [dF_r, dP_d/P_e0], dP_d = dK1 omega0^3
+    the extra propeller power of a load step. From the linearised (1)-(5):
+      d domega/dt = shaft_pe dP_e - shaft_pl (dP_l/domega domega + dP_d)           (4), (5)
+      d dP_e/dt   = (dP_e/dm_f (dm_f/dF_r dF_r + dm_f/domega domega) - dP_e)/tau_c   (1)-(3)
+    Power is scaled by P_e0 so that the matrix exponential is well conditioned. From dF_r to
+    domega this is Gp(s) (6); a test checks its poles and gain against T1, T2 and Ks.
+    """
+    g = lambda f: float(np.ravel(getattr(model, f))[0])  # noqa: E731
+    tau = g("tau_c_s")
+    dpe_dmf = g("dpe_dmf_j_kg")
+    p0 = dpe_dmf * g("dmf_domega_kg_rad") * g("omega_rad_s")     # (P_e0/m_f0) (m_f0/omega0) omega0
+    a = np.array([
+        [-g("shaft_pl_coeff") * g("dpl_domega_w_s_rad"), g("shaft_pe_coeff") * p0],
+        [dpe_dmf * g("dmf_domega_kg_rad") / (tau * p0), -1.0 / tau],
+    ])
+    b = np.array([
+        [0.0, -g("shaft_pl_coeff") * p0],
+        [dpe_dmf * g("dmf_drack_kg_s") / (tau * p0), 0.0],
+    ])
+    return a, b, p0
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """The nonlinear run on its output grid: each firing instant, then points uniform in crank
+    angle up to the next firing, plus the instants of the time events (load step, end)."""
+
+    time_s: np.ndarray
+    crank_angle_rad: np.ndarray
+    speed_rpm: np.ndarray
+    rack: np.ndarray                   # the held rack in force from each output time on
+    engine_power_w: np.ndarray
+    load_power_w: np.ndarray
+    is_firing: np.ndarray              # True on the row of each firing instant
+    firing_time_s: np.ndarray          # the injection instants = the governor's samples
+    firing_speed_rpm: np.ndarray       # the speed the governor read at each firing
+    firing_rack: np.ndarray            # the rack it set there
+
+
+@dataclass(frozen=True)
+class ResponseMetrics:
+    """Transient metrics of one speed response.
+
+    ``speed_deviation``: the largest |n(t) - n0| from the disturbance on, n0 the speed before
+    it (the class rules' transient speed change), rpm and % of n0. ``overshoot_pct``: beyond
+    the new set-point, % of the set-point step (NaN without one). ``recovery_time_s``: from
+    the disturbance until the speed stays within +-1 % of the set-point (inf: not in this run).
+    ``steady_state_error_rpm``: the set-point minus the speed at the end of the run.
+    """
+
+    speed_deviation_rpm: float
+    speed_deviation_pct: float
+    overshoot_pct: float
+    recovery_time_s: float
+    steady_state_error_rpm: float
+
+
+@dataclass(frozen=True)
+class EnergyBalance:
+    """Energy over the run by (4), J, and the fuel by (1), kg."""
+
+    shaft_energy_j: float              # integral of eta_tr P_e dt
+    load_energy_j: float               # integral of P_l dt
+    kinetic_energy_change_j: float     # J (omega_end^2 - omega0^2) / 2
+    fuel_mass_kg: float                # integral of m_f dt, integrated with the engine
+    injected_fuel_kg: float            # sum over firings of Kp F_r(k) x angle run: the same, exactly
+
+    @property
+    def residual_j(self) -> float:
+        """(4) integrated over the run: shaft - load - kinetic change; zero to solver precision."""
+        return self.shaft_energy_j - self.load_energy_j - self.kinetic_energy_change_j
+
+
+METRICS = (
+    "speed_deviation_rpm", "speed_deviation_pct", "overshoot_pct", "recovery_time_s",
+    "steady_state_error_rpm", "sampling_period_min_s", "sampling_period_max_s",
+    "max_linear_difference_rpm", "max_linear_difference_pct", "rack_low_reached",
+    "rack_high_reached", "time_at_rack_limit_s",
+)
+
+
+@dataclass(frozen=True)
+class Simulation:
+    """A run of the designed governor: the nonlinear engine and the linear prediction."""
+
+    engine_name: str
+    constants: EngineConstants
+    setpoint_step_rpm: float
+    load_step: float                   # fractional change of K1 (0: none)
+    load_step_time_s: float
+    duration_s: float
+    setpoint_rpm: float
+    controller_r: tuple                # (r0, r1) of (34), rack per rpm
+    design_period_s: float             # the period the governor was designed at
+    firing_interval_s: float           # at the operating point
+    nonlinear: Trajectory
+    linear_speed_rpm: np.ndarray       # the linear prediction on the nonlinear output grid
+    linear_rack: np.ndarray            # its rack (no limits) on the same grid
+    linear_sample_time_s: np.ndarray   # its sampling instants k T
+    linear_sample_speed_rpm: np.ndarray
+    linear_sample_rack: np.ndarray
+    metrics: ResponseMetrics
+    linear_metrics: ResponseMetrics
+    sampling_period_min_s: float
+    sampling_period_max_s: float
+    max_linear_difference_rpm: float
+    max_linear_difference_time_s: float
+    max_linear_difference_pct: float   # of the basis below
+    max_linear_difference_basis: str   # "set-point step", "linear peak deviation" or "none"
+    rack_low_reached: float
+    rack_high_reached: float
+    time_at_rack_limit_s: float
+    energy: EnergyBalance
+    rtol: float
+    wall_time_s: float
+
+    @property
+    def disturbance_time_s(self) -> float:
+        return self.load_step_time_s if self.load_step else 0.0
+
+    def metric_values(self) -> dict:
+        """The named metrics (``METRICS``) a ``--require`` gate can test: floats, inf or NaN."""
+        m = self.metrics
+        own = {f: getattr(m, f) for f in m.__dataclass_fields__}
+        return {name: float(own[name] if name in own else getattr(self, name)) for name in METRICS}
+
+
+def _check_inputs(c, setpoint_step_rpm, load_step, load_step_time_s, duration_s, rtol):
+    problems = []
+
+    def finite(key, v):
+        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+        if not ok:
+            problems.append(f"{key}: must be a finite number (got {v})")
+        return ok
+
+    if finite("--setpoint-step", setpoint_step_rpm) and c.rpm0 + setpoint_step_rpm <= 0.0:
+        problems.append(f"--setpoint-step: the set-point {c.rpm0:g} + ({setpoint_step_rpm:g}) rpm "
+                        "must be above 0 rpm")
+    if finite("--load-step", load_step) and load_step <= -1.0:
+        problems.append(f"--load-step: must be > -1, a fraction of the propeller load (got {load_step:g})")
+    if finite("--duration", duration_s):
+        if duration_s <= 0.0:
+            problems.append(f"--duration: must be > 0 s (got {duration_s:g})")
+        elif duration_s / (c.firing_angle_rad / c.omega0_rad_s) > MAX_FIRINGS:
+            problems.append(f"--duration: {duration_s:g} s is more than {MAX_FIRINGS} firings")
+    if setpoint_step_rpm and load_step:
+        problems.append("--setpoint-step and --load-step: give one disturbance per run, so that "
+                        "its deviation and recovery time are its own")
+    if finite("load step time", load_step_time_s) and load_step_time_s < 0.0:
+        problems.append(f"load step time: must be >= 0 s (got {load_step_time_s:g})")
+    elif load_step and math.isfinite(duration_s) and duration_s <= load_step_time_s:
+        problems.append(f"--duration: the run must go on past the load step at t = {load_step_time_s:g} s "
+                        f"(got {duration_s:g} s)")
+    if finite("rtol", rtol) and not 1e-13 <= rtol <= 1e-3:
+        problems.append(f"rtol: must be in [1e-13, 1e-3] (got {rtol:g})")
+    if problems:
+        raise SpecError(problems)
+
+
+class PIGovernor:
+    """The digital PI governor (34), run once per sample; ``update(e)`` returns the rack
+    deviation u(k) for the speed error e(k) = n_set - n(k) in rpm.
+
+    Position form u(k) = r0 e(k) + I(k), I(k) = I(k-1) + (r0 + r1) e(k-1): the difference
+    equation u(k) - u(k-1) = r0 e(k) + r1 e(k-1) of (34) while u is inside [u_lo, u_hi].
+    Anti-windup by conditional integration: while the last u was at a limit, an integrator
+    step that would drive it further in is skipped. With no limits (the defaults) it is (34).
+    """
+
+    def __init__(self, r0, r1, u_lo=-math.inf, u_hi=math.inf):
+        self.r0, self.ki = float(r0), float(r0) + float(r1)
+        self.u_lo, self.u_hi = float(u_lo), float(u_hi)
+        self.integral = self.u = self.e = 0.0              # in equilibrium before the first sample
+
+    def update(self, e_k: float) -> float:
+        step = self.ki * self.e
+        if not ((self.u >= self.u_hi and step > 0.0) or (self.u <= self.u_lo and step < 0.0)):
+            self.integral += step
+        self.u = min(max(self.r0 * e_k + self.integral, self.u_lo), self.u_hi)
+        self.e = e_k
+        return self.u
+
+
+def _time_event(t_event):
+    def event(_theta, y):
+        return y[0] - t_event
+    event.terminal = True
+    event.direction = 1.0
+    return event
+
+
+def _run_nonlinear(c: EngineConstants, r0, r1, setpoint_rpm, load_step, t_load, t_end, rtol, points):
+    """Crank-synchronous governor on (1)-(5); returns (Trajectory, final state, injected fuel)."""
+    from scipy.integrate import solve_ivp
+
+    dtheta = c.firing_angle_rad
+    y = np.array([0.0, c.omega0_rad_s, c.power0_w, 0.0, 0.0, 0.0])
+    horizon = max(t_end, 1.0)
+    atol = rtol * np.array([horizon, c.omega0_rad_s, c.power0_w, c.power0_w * horizon,
+                            c.power0_w * horizon, c.fuel_rate0_kg_s * horizon])
+    governor = PIGovernor(r0, r1, c.rack_min - c.rack0, c.rack_max - c.rack0)
+    k1 = c.propeller_k1_w_s3
+    k1_after = k1 * (1.0 + load_step)
+    load_pending = load_step != 0.0
+    rows_theta, rows_y, rows_rack, rows_k1, rows_fire = [], [], [], [], []
+    fire_t, fire_n, fire_rack = [], [], []
+    injected = 0.0
+
+    def row(theta, state, rack, k1_now, firing):
+        rows_theta.append(np.atleast_1d(theta))
+        rows_y.append(np.atleast_2d(state.T if np.ndim(state) == 2 else state))
+        size = np.size(theta)
+        rows_rack.append(np.full(size, rack))
+        rows_k1.append(np.full(size, k1_now))
+        rows_fire.append(np.full(size, firing))
+
+    k = 0
+    while True:
+        theta = k * dtheta
+        if load_pending and y[0] >= t_load:            # a load step exactly at a firing (or t = 0)
+            k1, load_pending = k1_after, False
+        if y[0] >= t_end:
+            row(theta, y, fire_rack[-1] if fire_rack else c.rack0, k1, False)
+            break
+        # The governor at firing k: it reads the speed and sets the rack held until k + 1.
+        n_k = y[1] * RPM_PER_RAD_S
+        rack = c.rack0 + governor.update(setpoint_rpm - n_k)
+        fire_t.append(y[0])
+        fire_n.append(n_k)
+        fire_rack.append(rack)
+        row(theta, y, rack, k1, True)
+        # Integrate to the next firing, split at the time events inside the interval.
+        theta_next = (k + 1) * dtheta
+        grid = theta + dtheta * np.arange(1, points) / points
+        start, stopped = theta, False
+        while True:
+            events = [_time_event(t_end)] + ([_time_event(t_load)] if load_pending else [])
+            t_eval = np.append(grid[grid > start], theta_next)
+            sol = solve_ivp(_angle_rhs(c, rack, k1), (start, theta_next), y, method="DOP853",
+                            t_eval=t_eval, events=events, rtol=rtol, atol=atol)
+            if sol.status < 0:
+                raise SimulationError(f"the ODE solver failed at t = {y[0]:.6g} s: {sol.message}")
+            if sol.status == 0:                        # reached the next firing
+                if sol.t.size > 1:
+                    row(sol.t[:-1], sol.y[:, :-1], rack, k1, False)
+                injected += c.pump_kg_rad * rack * (theta_next - start)
+                y = sol.y[:, -1]
+                break
+            if np.size(sol.t):                          # (a list, when it is empty)
+                row(sol.t, sol.y, rack, k1, False)
+            # A terminal time event: which one?
+            end_hit = sol.t_events[0].size > 0
+            which = 0 if end_hit else 1
+            theta_e = float(sol.t_events[which][0])
+            y = sol.y_events[which][0].copy()
+            injected += c.pump_kg_rad * rack * (theta_e - start)
+            if end_hit:
+                y[0] = t_end
+                row(theta_e, y, rack, k1, False)
+                stopped = True
+                break
+            y[0] = t_load
+            k1, load_pending = k1_after, False
+            row(theta_e, y, rack, k1, False)
+            start = theta_e
+        if stopped:
+            break
+        k += 1
+        if k > MAX_FIRINGS:
+            raise SimulationError(f"more than {MAX_FIRINGS} firings before t = {t_end:g} s")
+
+    theta_all = np.concatenate(rows_theta)
+    ys = np.concatenate(rows_y, axis=0)
+    k1_rows = np.concatenate(rows_k1)
+    omega = ys[:, 1]
+    traj = Trajectory(
+        time_s=ys[:, 0], crank_angle_rad=theta_all, speed_rpm=omega * RPM_PER_RAD_S,
+        rack=np.concatenate(rows_rack), engine_power_w=ys[:, 2], load_power_w=k1_rows * omega**3,
+        is_firing=np.concatenate(rows_fire), firing_time_s=np.array(fire_t),
+        firing_speed_rpm=np.array(fire_n), firing_rack=np.array(fire_rack))
+    return traj, y, injected
+
+
+def _flow(a, b, lam_fast, lam_slow, x0, v, h):
+    """x(h) of dx/dt = A x + B v, v constant, for arrays of x0 (n, 2), v (n, 2), h (n,).
+
+    For 2 x 2 A with eigenvalues lam_fast <= lam_slow, any f(A) = f(lam_slow) I +
+    f[lam_fast, lam_slow] (A - lam_slow I) (Sylvester; also when they coincide), so
+    e^{Ah} = e^{lam_s h} I + h E[lam_f h, lam_s h] (A - lam_s I) and
+    int_0^h e^{As} ds = h E[0, lam_s h] I + h^2 E[0, lam_f h, lam_s h] (A - lam_s I),
+    E the divided differences of exp: exact to rounding, no matrix exponential needed.
+    """
+    from ._numerics import exp_dd, exp_dd1, exp_dd2
+
+    h = np.asarray(h, dtype=float)
+    fa, fb = lam_fast * h, lam_slow * h
+    shifted = a - lam_slow * np.eye(2)
+    ax0 = x0 @ shifted.T
+    bv = v @ b.T
+    abv = bv @ shifted.T
+    col = lambda w: w[:, None]  # noqa: E731
+    return (col(np.exp(fb)) * x0 + col(h * exp_dd(fa, fb)) * ax0
+            + col(h * exp_dd1(fb)) * bv + col(h * h * exp_dd2(fa, fb)) * abv)
+
+
+def linear_prediction(model: LinearModel, r0, r1, period_s, rack0, setpoint_step_rpm,
+                      load_power_step_pu, load_step_time_s, t_query):
+    """The linear sampled closed loop of ``dieselz design`` for the same run, exactly.
+
+    The linear plant (``linear_matrices``) is driven by the rack u(k) held over [kT, (k+1)T)
+    (the ZOH of (7)) and by the load step dP_d/P_e0 from ``load_step_time_s`` on; the PI
+    (34) reads the speed at t = kT, with no rack limits. Between breakpoints the solution is
+    exact (``_flow``), so it holds at any time, and at t = kT it equals (24) of the design (a
+    test checks this against ``closedloop.simulate_step``).
+    Returns speed deviation (rpm) and rack at ``t_query``, and the sample times, speed
+    deviations and racks.
+    """
+    a, b, _ = linear_matrices(model)
+    lam_fast = -1.0 / float(np.ravel(model.t1_s)[0])      # the poles of Gp(s) (6): A's eigenvalues
+    lam_slow = -1.0 / float(np.ravel(model.t2_s)[0])
+
+    def flow(x, v, h):
+        return _flow(a, b, lam_fast, lam_slow, np.atleast_2d(x), np.atleast_2d(v),
+                     np.atleast_1d(h))
+
+    T = float(period_s)
+    t_query = np.asarray(t_query, dtype=float)
+    t_end = float(t_query.max()) if t_query.size else 0.0
+    n_samples = int(math.floor(t_end / T)) + 1
+    has_load = load_power_step_pu != 0.0
+    bp_t, bp_x, bp_v = [], [], []
+    s_t, s_n, s_rack = [], [], []
+    x = np.zeros(2)
+    governor = PIGovernor(r0, r1)                               # (34), no limits
+    for k in range(n_samples):
+        t_k = k * T
+        n_k = x[0] * RPM_PER_RAD_S
+        u_k = governor.update(setpoint_step_rpm - n_k)
+        v = np.array([u_k, load_power_step_pu if has_load and t_k >= load_step_time_s else 0.0])
+        s_t.append(t_k)
+        s_n.append(n_k)
+        s_rack.append(rack0 + u_k)
+        bp_t.append(t_k)
+        bp_x.append(x)
+        bp_v.append(v)
+        if has_load and t_k < load_step_time_s < t_k + T:
+            x = flow(x, v, load_step_time_s - t_k)[0]
+            v = np.array([u_k, load_power_step_pu])
+            bp_t.append(load_step_time_s)
+            bp_x.append(x)
+            bp_v.append(v)
+            x = flow(x, v, t_k + T - load_step_time_s)[0]
+        else:
+            x = flow(x, v, T)[0]
+    bp_t = np.array(bp_t)
+    j = np.clip(np.searchsorted(bp_t, t_query, side="right") - 1, 0, None)
+    xq = _flow(a, b, lam_fast, lam_slow, np.array(bp_x)[j], np.array(bp_v)[j], t_query - bp_t[j])
+    return (xq[:, 0] * RPM_PER_RAD_S, rack0 + np.array(bp_v)[j, 0], np.array(s_t),
+            np.array(s_n), np.array(s_rack))
+
+
+def response_metrics(time_s, speed_rpm, setpoint_rpm, initial_rpm, setpoint_step_rpm,
+                     disturbance_time_s, band=RECOVERY_BAND) -> ResponseMetrics:
+    """Metrics of one speed response (see ``ResponseMetrics``); the same code for both models."""
+    t = np.asarray(time_s, dtype=float)
+    n = np.asarray(speed_rpm, dtype=float)
+    after = t >= disturbance_time_s
+    ta, na = t[after], n[after]
+    dev = float(np.max(np.abs(na - initial_rpm))) if na.size else 0.0
+    if setpoint_step_rpm:
+        beyond = np.sign(setpoint_step_rpm) * (na - setpoint_rpm)
+        overshoot = 100.0 * max(0.0, float(np.max(beyond))) / abs(setpoint_step_rpm)
+    else:
+        overshoot = math.nan
+    lim = band * setpoint_rpm
+    err = np.abs(na - setpoint_rpm)
+    out = np.nonzero(err > lim)[0]
+    if out.size == 0:
+        recovery = 0.0
+    elif out[-1] == na.size - 1:
+        recovery = math.inf
+    else:
+        i = out[-1]               # last point outside the band; the crossing lies before i + 1
+        frac = (err[i] - lim) / (err[i] - err[i + 1])
+        recovery = float(ta[i] + frac * (ta[i + 1] - ta[i])) - disturbance_time_s
+    return ResponseMetrics(
+        speed_deviation_rpm=dev, speed_deviation_pct=100.0 * dev / initial_rpm,
+        overshoot_pct=overshoot, recovery_time_s=recovery,
+        steady_state_error_rpm=float(setpoint_rpm - n[-1]))
+
+
+def simulate(spec, result=None, *, setpoint_step_rpm=0.0, load_step=0.0, load_step_time_s=1.0,
+             duration_s=10.0, rtol=DEFAULT_RTOL, points_per_firing=POINTS_PER_FIRING) -> Simulation:
+    """Run the designed governor on the nonlinear engine of ``spec`` and on its linear model.
+
+    ``result`` is the spec's ``Design`` (designed here if None). ``setpoint_step_rpm``: the
+    set-point steps by this at t = 0, seen by the governor at the first firing (t = 0), as
+    w(k) = 1, k >= 0 in (24). ``load_step``: K1 of (5) changes by this fraction at
+    ``load_step_time_s``. Raises SpecError for bad inputs, DesignError if no design exists,
+    SimulationError if the integration fails.
+    """
+    import scipy.integrate  # noqa: F401  (imported before the clock starts)
+
+    start = time.perf_counter()
+    if result is None:
+        from .pipeline import design
+        result = design(spec)
+    c = engine_constants(spec)
+    _check_inputs(c, setpoint_step_rpm, load_step, load_step_time_s, duration_s, rtol)
+    p = np.ravel(result.controller.p)
+    if p.size != 2 or abs(p[1] + 1.0) > 1e-9:      # (21): P(z) = z - 1, up to the solve's rounding
+        raise SimulationError(f"the governor is not a PI (P(z) = {p.tolist()}); simulate runs the "
+                              "PI of (34) only")
+    r0, r1 = (float(v) for v in np.ravel(result.controller.r)[:2])
+    setpoint = c.rpm0 + float(setpoint_step_rpm)
+    load_step = float(load_step)
+    traj, y_end, injected = _run_nonlinear(c, r0, r1, setpoint, load_step, float(load_step_time_s),
+                                           float(duration_s), float(rtol), int(points_per_firing))
+    period = float(np.ravel(result.period_s)[0])
+    # The load step in the linear model: dP_d = dK1 omega0^3 = load_step eta_tr P_e0 (K1 from (4)).
+    load_pu = load_step * c.transmission_efficiency
+    lin_n, lin_rack, s_t, s_n, s_rack = linear_prediction(
+        result.model, r0, r1, period, c.rack0, float(setpoint_step_rpm), load_pu,
+        float(load_step_time_s), traj.time_s)
+    lin_n = lin_n + c.rpm0
+    s_n = s_n + c.rpm0
+    t_dist = float(load_step_time_s) if load_step else 0.0
+    metrics = response_metrics(traj.time_s, traj.speed_rpm, setpoint, c.rpm0, setpoint_step_rpm, t_dist)
+    lin_metrics = response_metrics(traj.time_s, lin_n, setpoint, c.rpm0, setpoint_step_rpm, t_dist)
+    diff = np.abs(traj.speed_rpm - lin_n)
+    i_max = int(np.argmax(diff))
+    if setpoint_step_rpm:
+        basis, ref = "set-point step", abs(float(setpoint_step_rpm))
+    elif load_step:
+        basis, ref = "linear peak deviation", lin_metrics.speed_deviation_rpm
+    else:
+        basis, ref = "none", math.nan
+    periods = np.diff(traj.firing_time_s)
+    fr = traj.firing_rack
+    at_limit = (fr <= c.rack_min + 1e-12) | (fr >= c.rack_max - 1e-12)
+    spans = np.diff(np.append(traj.firing_time_s, traj.time_s[-1]))
+    omega_end = y_end[1] if traj.time_s[-1] == y_end[0] else traj.speed_rpm[-1] / RPM_PER_RAD_S
+    energy = EnergyBalance(
+        shaft_energy_j=float(y_end[3]), load_energy_j=float(y_end[4]),
+        kinetic_energy_change_j=0.5 * c.inertia_kgm2 * (omega_end**2 - c.omega0_rad_s**2),
+        fuel_mass_kg=float(y_end[5]), injected_fuel_kg=float(injected))
+    return Simulation(
+        engine_name=spec.engine.name, constants=c, setpoint_step_rpm=float(setpoint_step_rpm),
+        load_step=load_step, load_step_time_s=float(load_step_time_s), duration_s=float(duration_s),
+        setpoint_rpm=setpoint, controller_r=(r0, r1), design_period_s=period,
+        firing_interval_s=float(np.ravel(result.firing_interval_s)[0]), nonlinear=traj,
+        linear_speed_rpm=lin_n, linear_rack=lin_rack, linear_sample_time_s=s_t,
+        linear_sample_speed_rpm=s_n, linear_sample_rack=s_rack,
+        metrics=metrics, linear_metrics=lin_metrics,
+        sampling_period_min_s=float(periods.min()) if periods.size else math.nan,
+        sampling_period_max_s=float(periods.max()) if periods.size else math.nan,
+        max_linear_difference_rpm=float(diff[i_max]),
+        max_linear_difference_time_s=float(traj.time_s[i_max]),
+        max_linear_difference_pct=100.0 * float(diff[i_max]) / ref if ref else math.nan,
+        max_linear_difference_basis=basis,
+        rack_low_reached=float(fr.min()), rack_high_reached=float(fr.max()),
+        time_at_rack_limit_s=float(np.sum(spans[at_limit])),
+        energy=energy, rtol=float(rtol), wall_time_s=time.perf_counter() - start)
+
+
+# --require gates: "<metric> <op> <number>", parsed by the sweep's parser (one grammar).
+
+METRIC_DOCS = {
+    "speed_deviation_rpm": "largest |n - n0| from the disturbance on, rpm",
+    "speed_deviation_pct": "the same, % of the speed before the disturbance",
+    "overshoot_pct": "beyond the new set-point, % of the set-point step",
+    "recovery_time_s": "until the speed stays within +-1 % of the set-point (inf: not in the run)",
+    "steady_state_error_rpm": "set-point minus the speed at the end of the run",
+    "sampling_period_min_s": "shortest interval between injections",
+    "sampling_period_max_s": "longest interval between injections",
+    "max_linear_difference_rpm": "largest |nonlinear - linear| speed",
+    "max_linear_difference_pct": "the same, % of the set-point step or of the linear peak deviation",
+    "rack_low_reached": "lowest rack set by the governor",
+    "rack_high_reached": "highest rack set by the governor",
+    "time_at_rack_limit_s": "time with the rack at a limit",
+}
+
+
+def parse_requirement(text: str):
+    """Parse ``<metric> <op> <number>`` (ops >= <= > <) over ``METRICS``: a
+    ``dieselz.sweep.Requirement``. Raises SpecError naming the problem."""
+    from .sweep import Column
+    from .sweep import parse_requirement as parse
+    return parse(text, [Column(name, "number", METRIC_DOCS[name]) for name in METRICS])
+
+
+def check_requirements(requirements, values: dict) -> None:
+    """Raise RequirementFailed listing every violated gate; SpecError if a metric is undefined
+    for this run (the overshoot of a load step). An infinite recovery time (the speed did not
+    recover within the run) fails any upper bound.
+    """
+    failed = []
+    for req in requirements:
+        x = values[req.column]
+        if math.isnan(x):
+            raise SpecError([f"--require '{req}': {req.column} is not defined for this run"])
+        if not bool(req.holds(x)):
+            shown = "inf (not within the run)" if math.isinf(x) else f"{x:.6g}"
+            failed.append(f"{req.column} = {shown}, required {req.op} {req.limit:g}")
+    if failed:
+        raise RequirementFailed("; ".join(failed))
+
+
+# Outputs: the CSV time series, the JSON-ready report and the terminal summary.
+
+CSV_COLUMNS = ("time_s", "crank_angle_deg", "speed_rpm", "setpoint_rpm", "rack", "engine_power_kw",
+               "load_power_kw", "linear_speed_rpm", "linear_rack", "firing")
+
+
+def write_csv(sim: Simulation, path) -> None:
+    """sim.csv: one row per output time (``CSV_COLUMNS``), firing = 1 on the injection rows."""
+    from .files import atomic_writer
+    nl = sim.nonlinear
+    cols = (nl.time_s, np.degrees(nl.crank_angle_rad), nl.speed_rpm,
+            np.full(nl.time_s.shape, sim.setpoint_rpm), nl.rack, nl.engine_power_w / 1e3,
+            nl.load_power_w / 1e3, sim.linear_speed_rpm, sim.linear_rack)
+    with atomic_writer(path, "w", newline="") as fh:
+        fh.write(",".join(CSV_COLUMNS) + "\n")
+        for i in range(nl.time_s.size):
+            fh.write(",".join(f"{col[i]:.12g}" for col in cols) + f",{int(nl.is_firing[i])}\n")
+
+
+def _num(x):
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _metrics_dict(m: ResponseMetrics) -> dict:
+    return {f: _num(getattr(m, f)) for f in m.__dataclass_fields__}
+
+
+def simulation_report(sim: Simulation, files=()) -> dict:
+    """The JSON-ready report of a run: SI units in the key names, non-finite values as null."""
+    c, nl, e = sim.constants, sim.nonlinear, sim.energy
+    values = sim.metric_values()
+    return {
+        "engine": sim.engine_name,
+        "inputs": {
+            "setpoint_step_rpm": sim.setpoint_step_rpm, "load_step": sim.load_step,
+            "load_step_time_s": sim.load_step_time_s if sim.load_step else None,
+            "duration_s": sim.duration_s, "operating_speed_rpm": c.rpm0,
+            "setpoint_rpm": sim.setpoint_rpm, "operating_rack": c.rack0,
+            "rack_limits": [c.rack_min, c.rack_max],
+        },
+        "governor": {
+            "r": list(sim.controller_r), "p": [1.0, -1.0], "design_period_s": sim.design_period_s,
+            "firing_interval_s": sim.firing_interval_s, "anti_windup": ANTI_WINDUP,
+        },
+        "metrics": {name: _num(values[name]) for name in METRICS} | {
+            "recovered": math.isfinite(sim.metrics.recovery_time_s),
+            "max_linear_difference_time_s": sim.max_linear_difference_time_s,
+            "max_linear_difference_basis": sim.max_linear_difference_basis,
+            "firings": int(nl.firing_time_s.size),
+        },
+        "linear": _metrics_dict(sim.linear_metrics),
+        "energy": {
+            "shaft_energy_j": e.shaft_energy_j, "load_energy_j": e.load_energy_j,
+            "kinetic_energy_change_j": e.kinetic_energy_change_j, "residual_j": e.residual_j,
+            "fuel_mass_kg": e.fuel_mass_kg, "injected_fuel_kg": e.injected_fuel_kg,
+        },
+        "solver": {"method": "DOP853 in crank angle", "rtol": sim.rtol,
+                   "points_per_firing": POINTS_PER_FIRING, "wall_time_s": sim.wall_time_s},
+        "files": [str(f) for f in files],
+    }
+
+
+def _fmt(x, unit="", digits=4):
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "-"
+    return f"{x:.{digits}g}{(' ' + unit) if unit else ''}"
+
+
+def simulation_summary(sim: Simulation) -> str:
+    """A short terminal summary of a run, nonlinear beside linear."""
+    m, lm, c, e = sim.metrics, sim.linear_metrics, sim.constants, sim.energy
+    if sim.setpoint_step_rpm:
+        what = f"set-point step {sim.setpoint_step_rpm:+g} rpm at t = 0"
+    elif sim.load_step:
+        what = f"propeller load step {100 * sim.load_step:+g} % at t = {sim.load_step_time_s:g} s"
+    else:
+        what = "no input (equilibrium)"
+
+    def rec(x):
+        return "not within the run" if math.isinf(x) else _fmt(x, "s")
+
+    rows = [
+        ("peak speed deviation", f"{_fmt(m.speed_deviation_rpm, 'rpm')} ({_fmt(m.speed_deviation_pct, '%', 3)})",
+         f"{_fmt(lm.speed_deviation_rpm, 'rpm')} ({_fmt(lm.speed_deviation_pct, '%', 3)})"),
+        ("overshoot (of the step)", _fmt(m.overshoot_pct, "%", 3), _fmt(lm.overshoot_pct, "%", 3)),
+        ("recovery to +-1 %", rec(m.recovery_time_s), rec(lm.recovery_time_s)),
+        ("steady-state error", _fmt(m.steady_state_error_rpm, "rpm", 3),
+         _fmt(lm.steady_state_error_rpm, "rpm", 3)),
+    ]
+    width = max(len(r[0]) for r in rows) + 2
+    lines = [
+        f"{sim.engine_name}: {what}, {sim.duration_s:g} s, {sim.nonlinear.firing_time_s.size} firings",
+        f"  governor: PI r0 = {sim.controller_r[0]:.5g}, r1 = {sim.controller_r[1]:.5g} rack/rpm, designed "
+        f"at T = {sim.design_period_s:.4g} s; anti-windup: conditional integration",
+        f"  {'':{width}}{'nonlinear':<24}linear",
+    ]
+    lines += [f"  {a:{width}}{b:<24}{cc}" for a, b, cc in rows]
+    basis = "" if sim.max_linear_difference_basis == "none" else \
+        f" ({_fmt(sim.max_linear_difference_pct, '%', 3)} of the {sim.max_linear_difference_basis})"
+    lines += [
+        f"  sampling period: {1e3 * sim.sampling_period_min_s:.4g} to {1e3 * sim.sampling_period_max_s:.4g} ms "
+        f"(design T = {1e3 * sim.design_period_s:.4g} ms)",
+        f"  largest |nonlinear - linear| speed: {_fmt(sim.max_linear_difference_rpm, 'rpm', 3)} at "
+        f"t = {sim.max_linear_difference_time_s:.3g} s{basis}",
+        f"  rack: {sim.rack_low_reached:.4g} to {sim.rack_high_reached:.4g} (limits {c.rack_min:g} to "
+        f"{c.rack_max:g}), at a limit for {sim.time_at_rack_limit_s:.3g} s",
+        f"  energy balance (4): residual {e.residual_j:.2g} J of {e.shaft_energy_j:.3g} J shaft energy; "
+        f"fuel {e.fuel_mass_kg:.4g} kg",
+        f"  wall time {sim.wall_time_s:.3g} s",
+    ]
+    return "\n".join(lines) + "\n"

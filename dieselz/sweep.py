@@ -1,0 +1,734 @@
+"""Sweeps: many operating points through the one design pipeline, streamed as rows.
+
+An axis is ``START:STOP:N`` (inclusive linear spacing, exactly numpy.linspace's values) or
+a comma list. Several axes give their full grid, which is never built whole: points are
+taken ``CHUNK_POINTS`` at a time (numpy.unravel_index over the grid's shape), designed by
+``design_points`` as one batch, and handed on as a dict of column arrays. Writers stream
+those chunks as a table, CSV or one JSON array; ``--require`` expressions are checked as
+the chunks go by. No click and no matplotlib here (the --plot figure is dieselz.plots.sweep).
+
+The load axis moves the spec's operating point along the propeller law at constant
+efficiency: for a fraction L of the operating power P0, (5) gives omega ~ L^(1/3), (3)
+m_f ~ L and (1) F_r = m_f/(Kp omega) ~ L^(2/3).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import re
+import time
+from dataclasses import dataclass
+from typing import Iterable, Iterator, TextIO
+
+import numpy as np
+
+from .design import REASONS
+from .errors import OutputError, RequirementFailed, SpecError
+from .pipeline import design_points
+from .spec import Spec
+
+__all__ = [
+    "Axis", "parse_axis", "Column", "Sweep", "SWEEP_REASONS", "CHUNK_POINTS",
+    "Requirement", "parse_requirement", "RequirementCheck",
+    "TableWriter", "CsvWriter", "JsonWriter", "writer_for", "choose_format",
+    "Progress", "run_sweep",
+]
+
+CHUNK_POINTS = 4096        # points per design_points batch (measured fastest: see bench/)
+FULL_RACK = 1.0            # full rack travel; the propeller law above it is a row with a reason
+PROGRESS_AFTER_S = 1.0     # the progress bar appears once a sweep has run this long
+MAX_POINTS = 10**12        # a grid beyond this is a typo (it would run for years)
+
+# The status column: REASONS of the design, plus what the sweep itself can rule out.
+SWEEP_REASONS = {
+    **REASONS,
+    "rack_above_full": "the propeller law needs a rack above full travel (1) at this load",
+}
+
+
+# ---------------------------------------------------------------------------- axes
+
+@dataclass(frozen=True)
+class Axis:
+    """One swept quantity: ``linspace(start, stop, count)`` or the ``listed`` values.
+
+    ``option`` is the CLI option (for messages), ``column`` the column it fills. The
+    values are computed on demand (``values_at``), so an axis of 10^9 points costs nothing.
+    """
+
+    option: str
+    column: str
+    count: int
+    start: float = math.nan
+    stop: float = math.nan
+    listed: tuple[float, ...] | None = None
+
+    def values_at(self, index) -> np.ndarray:
+        """The axis values at integer positions ``index``: exactly numpy.linspace's."""
+        i = np.asarray(index, dtype=np.int64)
+        if self.listed is not None:
+            return np.asarray(self.listed, dtype=float)[i]
+        delta = self.stop - self.start
+        div = self.count - 1
+        y = i.astype(float)
+        if div > 0:
+            step = delta / div
+            y = (y / div) * delta if step == 0 else y * step
+        else:
+            y = y * delta
+        y = y + self.start
+        if div > 0:
+            y = np.where(i == div, self.stop, y)
+        return y
+
+    @property
+    def values(self) -> np.ndarray:
+        return self.values_at(np.arange(self.count))
+
+
+# option -> (column, (lower, lower_open), (upper, upper_open)); None: unbounded
+_AXES = {
+    "--load": ("load", (0.0, True), None),
+    "--damping": ("damping_ratio", (0.0, True), (1.0, True)),
+    "--period": ("period_s", (0.0, True), None),
+}
+AXIS_ORDER = tuple(_AXES)      # the grid's order: load outermost, period fastest
+
+
+def _number(option, what, text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise SpecError([f"{option}: {what} must be a number (got {text.strip()!r})"]) from None
+    if not math.isfinite(value):
+        raise SpecError([f"{option}: {what} must be finite (got {text.strip()!r})"])
+    return value
+
+
+def _check_range(option, what, value):
+    _column, lower, upper = _AXES[option]
+    if lower is not None and (value <= lower[0] if lower[1] else value < lower[0]):
+        raise SpecError([f"{option}: {what} must be {'>' if lower[1] else '>='} {lower[0]:g} (got {value:g})"])
+    if upper is not None and (value >= upper[0] if upper[1] else value > upper[0]):
+        raise SpecError([f"{option}: {what} must be {'<' if upper[1] else '<='} {upper[0]:g} (got {value:g})"])
+
+
+def parse_axis(option: str, text: str) -> Axis:
+    """Parse ``START:STOP:N`` or ``V1,V2,...`` for ``option`` (--period, --damping, --load).
+
+    Raises SpecError naming the option and the offending part, e.g.
+    ``--period: N must be an integer >= 1 (got 'x')``.
+    """
+    if option not in _AXES:
+        raise SpecError([f"{option}: not a sweep axis (expected one of {', '.join(_AXES)})"])
+    column = _AXES[option][0]
+    text = text.strip()
+    if not text:
+        raise SpecError([f"{option}: empty (expected START:STOP:N or a comma list of values)"])
+    if ":" in text:
+        parts = text.split(":")
+        if len(parts) != 3:
+            raise SpecError([f"{option}: expected START:STOP:N (got {text!r}: {len(parts)} parts)"])
+        start = _number(option, "START", parts[0])
+        stop = _number(option, "STOP", parts[1])
+        n_text = parts[2].strip()
+        if not re.fullmatch(r"[+]?[0-9]+", n_text) or int(n_text) < 1:
+            raise SpecError([f"{option}: N must be an integer >= 1 (got {n_text!r})"])
+        _check_range(option, "START", start)
+        _check_range(option, "STOP", stop)
+        return Axis(option=option, column=column, count=int(n_text), start=start, stop=stop)
+    items = text.split(",")
+    values = []
+    for k, item in enumerate(items, 1):
+        what = f"value {k} of {len(items)}"
+        if not item.strip():
+            raise SpecError([f"{option}: {what} is empty (got {text!r})"])
+        value = _number(option, what, item)
+        _check_range(option, what, value)
+        values.append(value)
+    return Axis(option=option, column=column, count=len(values), listed=tuple(values))
+
+
+# ---------------------------------------------------------------------------- columns
+
+@dataclass(frozen=True)
+class Column:
+    """One column of the sweep's rows: ``kind`` is "text", "number" or "flag" (true/false)."""
+
+    name: str
+    kind: str
+    doc: str
+
+
+_LOAD_COLUMNS = (
+    Column("load", "number", "fraction of the spec's operating power, along the propeller law"),
+    Column("rpm", "number", "engine speed at this load: L^(1/3) rpm0"),
+    Column("power_kw", "number", "engine power at this load: L P0"),
+    Column("fuel_rate_kg_s", "number", "fuel rate at this load: L m_f0"),
+    Column("rack", "number", "fuel rack at this load: L^(2/3) rack0 (fraction of full travel)"),
+)
+_RESULT_COLUMNS = (
+    Column("damping_ratio", "number", "target damping ratio of the dominant closed-loop pair"),
+    Column("period_s", "number", "sampling period (the firing interval unless --period or the spec sets one)"),
+    Column("controller_gain", "number", "Kc of (30)"),
+    Column("r0", "number", "R(z) = r0 + r1 z^-1 of (34)"),
+    Column("r1", "number", "R(z) = r0 + r1 z^-1 of (34)"),
+    Column("gain_margin_db", "number", "gain margin (inf: no phase crossover)"),
+    Column("gain_margin_w", "number", "w-plane frequency of the gain margin (inf: the Nyquist point)"),
+    Column("phase_margin_deg", "number", "phase margin"),
+    Column("phase_margin_w", "number", "w-plane frequency of the phase margin"),
+    Column("overshoot_pct", "number", "overshoot of the sampled unit set-point step"),
+    Column("rise_time_s", "number", "10 % to 90 % rise time of the step"),
+    Column("settling_time_s", "number", "time after which the step stays within 2 % of final"),
+    Column("closed_loop_stable", "flag", "every closed-loop pole inside the unit circle"),
+    Column("status", "text", "ok, or why the point has no design (see SWEEP_REASONS)"),
+)
+_ENGINE_COLUMN = Column("engine", "text", "the engine's name from its spec")
+
+
+# ---------------------------------------------------------------------------- the sweep
+
+@dataclass(frozen=True)
+class Sweep:
+    """Every point of the grid of ``axes``, for each spec in turn."""
+
+    specs: tuple[Spec, ...]
+    axes: tuple[Axis, ...]          # in AXIS_ORDER
+
+    @classmethod
+    def from_options(cls, specs, period=None, damping=None, load=None) -> "Sweep":
+        """Build from the CLI's axis strings (None: not swept). Raises SpecError."""
+        given = {"--load": load, "--damping": damping, "--period": period}
+        axes = tuple(parse_axis(opt, text) for opt, text in given.items() if text is not None)
+        points = math.prod(a.count for a in axes)
+        if points > MAX_POINTS:
+            raise SpecError([f"{' '.join(a.option for a in axes)}: the grid has {points:.3g} points "
+                             f"(at most {MAX_POINTS:.0e})"])
+        return cls(specs=tuple(specs), axes=axes)
+
+    def axis(self, column) -> Axis | None:
+        return next((a for a in self.axes if a.column == column), None)
+
+    @property
+    def columns(self) -> tuple[Column, ...]:
+        load = _LOAD_COLUMNS if self.axis("load") else ()
+        return (_ENGINE_COLUMN,) + load + _RESULT_COLUMNS
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(a.count for a in self.axes)
+
+    @property
+    def points_per_engine(self) -> int:
+        return math.prod(self.shape)
+
+    @property
+    def total_points(self) -> int:
+        return self.points_per_engine * len(self.specs)
+
+    def chunks(self, chunk_points: int = CHUNK_POINTS) -> Iterator[dict[str, np.ndarray]]:
+        """Design the grid chunk by chunk; yields dicts of column arrays (one row per entry)."""
+        per_engine = self.points_per_engine
+        for spec in self.specs:
+            for first in range(0, per_engine, chunk_points):
+                flat = np.arange(first, min(first + chunk_points, per_engine))
+                index = np.unravel_index(flat, self.shape) if self.axes else ()
+                values = {a.column: a.values_at(i) for a, i in zip(self.axes, index)}
+                yield design_chunk(spec, values, flat.size)
+
+
+def design_chunk(spec: Spec, values: dict, count: int) -> dict[str, np.ndarray]:
+    """The rows of ``count`` points of ``spec`` at the swept ``values`` (column -> array)."""
+    e, m, d = spec.engine, spec.model, spec.design
+    out: dict[str, np.ndarray] = {"engine": np.full(count, e.name, dtype=object)}
+    load = values.get("load")
+    if load is not None:
+        # Along the propeller law at constant efficiency, from (1), (3) and (5).
+        root = np.cbrt(load)
+        rpm, power = root * e.rpm, load * e.power_kw
+        fuel, rack = load * e.fuel_rate_kg_s, root * root * e.rack
+        out.update(load=load, rpm=rpm, power_kw=power, fuel_rate_kg_s=fuel, rack=rack)
+    else:
+        rpm, power, fuel, rack = e.rpm, e.power_kw, e.fuel_rate_kg_s, e.rack
+    zeta = values.get("damping_ratio", d.damping_ratio)
+    period = values.get("period_s", math.nan if d.period_s is None else d.period_s)
+    res = design_points(
+        cylinders=e.cylinders, stroke=e.stroke, rpm=rpm, power_kw=power, fuel_rate_kg_s=fuel,
+        rack=rack, inertia_kgm2=e.inertia_kgm2, transmission_efficiency=m.transmission_efficiency,
+        pressure_buildup_deg=m.pressure_buildup_deg, damping_ratio=zeta, period_s=period)
+    status = np.broadcast_to(res.status, (count,))
+    if load is not None:
+        status = np.where(np.asarray(rack) > FULL_RACK, "rack_above_full", status)
+    ok = status == "ok"
+    c, mg, st = res.controller, res.margins, res.step
+
+    def designed(x):
+        return np.broadcast_to(np.where(ok, x, np.nan), (count,))
+
+    out["damping_ratio"] = np.broadcast_to(np.asarray(zeta, dtype=float), (count,))
+    out["period_s"] = np.broadcast_to(res.period_s, (count,))
+    out["controller_gain"] = designed(c.gain)
+    out["r0"] = designed(c.r[:, 0])
+    out["r1"] = designed(c.r[:, 1])
+    out["gain_margin_db"] = designed(mg.gain_margin_db)
+    out["gain_margin_w"] = designed(mg.gain_margin_w)
+    out["phase_margin_deg"] = designed(mg.phase_margin_deg)
+    out["phase_margin_w"] = designed(mg.phase_margin_w)
+    out["overshoot_pct"] = designed(st.overshoot_pct)
+    out["rise_time_s"] = designed(st.rise_time_s)
+    out["settling_time_s"] = designed(st.settling_time_s)
+    out["closed_loop_stable"] = designed(res.loop.stable.astype(float))
+    out["status"] = status
+    return out
+
+
+# ---------------------------------------------------------------------------- requirements
+
+_OPS = {">=": np.greater_equal, "<=": np.less_equal, ">": np.greater, "<": np.less}
+_REQUIREMENT = re.compile(r"\s*([A-Za-z_][A-Za-z0-9_]*)\s*(>=|<=|>|<|==|=|!=)\s*(.*?)\s*")
+
+
+@dataclass(frozen=True)
+class Requirement:
+    """``column op limit``, e.g. gain_margin_db >= 6. A point with no design (NaN) violates it."""
+
+    column: str
+    op: str
+    limit: float
+
+    def __str__(self) -> str:
+        return f"{self.column} {self.op} {self.limit:g}"
+
+    def holds(self, values) -> np.ndarray:
+        with np.errstate(invalid="ignore"):
+            return _OPS[self.op](np.asarray(values, dtype=float), self.limit)
+
+    @property
+    def lower_bound(self) -> bool:
+        return self.op in (">=", ">")
+
+
+def parse_requirement(text: str, columns: Iterable[Column]) -> Requirement:
+    """Parse ``<column> <op> <number>`` (ops >= <= > <) against the sweep's columns.
+
+    Raises SpecError for a malformed expression, an unknown or non-numeric column.
+    """
+    where = f"--require {text!r}"
+    match = _REQUIREMENT.fullmatch(text)
+    if not match:
+        raise SpecError([f"{where}: expected <column> <op> <number> with op one of >= <= > < "
+                         f"(e.g. 'gain_margin_db>=6')"])
+    name, op, number = match.groups()
+    if op not in _OPS:
+        raise SpecError([f"{where}: operator {op!r} is not supported (use one of >= <= > <)"])
+    by_name = {c.name: c for c in columns}
+    numeric = [c.name for c in by_name.values() if c.kind != "text"]
+    if name not in by_name:
+        raise SpecError([f"{where}: unknown column {name!r} (expected one of {', '.join(numeric)})"])
+    if by_name[name].kind == "text":
+        raise SpecError([f"{where}: column {name!r} is text, not a number (expected one of {', '.join(numeric)})"])
+    try:
+        limit = float(number)
+    except ValueError:
+        raise SpecError([f"{where}: limit must be a number (got {number!r})"]) from None
+    if math.isnan(limit):
+        raise SpecError([f"{where}: limit must be a number (got {number!r})"])
+    return Requirement(column=name, op=op, limit=limit)
+
+
+class RequirementCheck:
+    """Counts the points that violate each requirement and keeps the worst, chunk by chunk.
+
+    The worst point is the one farthest on the wrong side of the limit; a point with no
+    design (NaN) violates every requirement and is the worst only if no number does.
+    """
+
+    def __init__(self, requirements: Iterable[Requirement], key_columns: Iterable[str]):
+        self.requirements = tuple(requirements)
+        self.key_columns = tuple(key_columns)
+        self.points = 0
+        self.violations = [0] * len(self.requirements)
+        self._worst: list[tuple[float, dict] | None] = [None] * len(self.requirements)
+
+    def update(self, chunk: dict) -> None:
+        count = len(chunk["status"])
+        self.points += count
+        for k, req in enumerate(self.requirements):
+            values = np.asarray(chunk[req.column], dtype=float)
+            bad = ~req.holds(values)
+            n_bad = int(np.count_nonzero(bad))
+            if not n_bad:
+                continue
+            self.violations[k] += n_bad
+            # How far past the limit, NaN (no design) last.
+            excess = np.where(bad, (req.limit - values) if req.lower_bound else (values - req.limit), -np.inf)
+            excess = np.where(bad & np.isnan(values), -np.inf, excess)
+            if np.all(np.isneginf(excess)):
+                i = int(np.argmax(bad))
+                score = -np.inf
+            else:
+                i = int(np.argmax(excess))
+                score = float(excess[i])
+            if self._worst[k] is None or score > self._worst[k][0]:
+                row = {name: chunk[name][i] for name in self.key_columns + (req.column, "status")}
+                self._worst[k] = (score, row)
+
+    @property
+    def failed(self) -> bool:
+        return any(self.violations)
+
+    def messages(self) -> list[str]:
+        """One line per violated requirement: the count and the worst point."""
+        lines = []
+        for req, n_bad, worst in zip(self.requirements, self.violations, self._worst):
+            if not n_bad:
+                continue
+            row = worst[1]
+            at = ", ".join(f"{name}={_plain(row[name])}" for name in self.key_columns)
+            value = float(row[req.column])
+            got = (f"{req.column} = {value:.6g}" if not math.isnan(value)
+                   else f"no design ({row['status']})")
+            lines.append(f"{req}: {n_bad} of {self.points} points violate; worst {got} at {at}")
+        return lines
+
+
+def _plain(value) -> str:
+    if isinstance(value, (float, np.floating)):
+        return f"{float(value):.6g}"
+    return str(value)
+
+
+# ---------------------------------------------------------------------------- writers
+
+def _csv_text(s: str) -> str:
+    return '"' + s.replace('"', '""') + '"' if any(ch in s for ch in ',"\n\r') else s
+
+
+def _cells(column: Column, values, style: str) -> list[str]:
+    """Format one column of a chunk: style "csv" (repr, exact), "json" or "table" (6 s.f.)."""
+    if column.kind == "text":
+        items = [str(v) for v in np.asarray(values).tolist()]
+        quote = {"json": _json_string, "csv": _csv_text, "table": str}[style]
+        memo: dict[str, str] = {}           # a column holds a few distinct names
+        return [memo[s] if s in memo else memo.setdefault(s, quote(s)) for s in items]
+    floats = np.asarray(values, dtype=float).tolist()
+    if column.kind == "flag":
+        missing = {"csv": "", "json": "null", "table": "-"}[style]
+        return [missing if v != v else ("true" if v else "false") for v in floats]
+    if style == "csv":
+        return ["" if v != v else repr(v) for v in floats]
+    if style == "json":
+        return [repr(v) if v - v == 0.0 else "null" for v in floats]
+    return ["-" if v != v else f"{v:.6g}" for v in floats]
+
+
+def _json_string(s: str) -> str:
+    return json.dumps(s)
+
+
+class _Writer:
+    style = "csv"
+
+    def __init__(self, fh: TextIO, columns: tuple[Column, ...]):
+        self.fh = fh
+        self.columns = columns
+        self.rows = 0
+
+    def _formatted(self, chunk):
+        cells, done = [], []
+        for c in self.columns:
+            if c.kind != "number":
+                cells.append(_cells(c, chunk[c.name], self.style))
+                continue
+            # Float formatting is the writers' cost: format a constant column once, and a
+            # column bit-equal to one already formatted (controller_gain and r0) not again.
+            values = np.ascontiguousarray(chunk[c.name], dtype=float)
+            bits = values.view(np.int64)
+            same = next((f for b, f in done if np.array_equal(b, bits)), None)
+            if same is None and len(bits) > 1 and np.all(bits == bits[0]):
+                same = _cells(c, values[:1], self.style) * len(values)
+            cells.append(same if same is not None else _cells(c, values, self.style))
+            done.append((bits, cells[-1]))
+        return cells
+
+    def begin(self) -> None:
+        pass
+
+    def end(self) -> None:
+        pass
+
+
+class CsvWriter(_Writer):
+    """RFC 4180-style CSV: a header, then one line per point; floats exact (repr), NaN empty."""
+
+    style = "csv"
+
+    def begin(self):
+        self.fh.write(",".join(c.name for c in self.columns) + "\n")
+
+    def write(self, chunk):
+        cells = self._formatted(chunk)
+        self.fh.write("\n".join(map(",".join, zip(*cells))) + "\n")
+        self.rows += len(cells[0])
+
+
+class JsonWriter(_Writer):
+    """One JSON array of records, written incrementally; inf and NaN are null."""
+
+    style = "json"
+
+    def begin(self):
+        self.fh.write("[")
+        self._template = "{" + ", ".join(f'"{c.name}": %s' for c in self.columns) + "}"
+
+    def write(self, chunk):
+        cells = self._formatted(chunk)
+        template = self._template
+        text = ",\n".join(template % row for row in zip(*cells))
+        self.fh.write(("\n" if self.rows == 0 else ",\n") + text)
+        self.rows += len(cells[0])
+
+    def end(self):
+        self.fh.write("\n]\n" if self.rows else "]\n")
+
+
+class TableWriter(_Writer):
+    """An aligned text table for people: 6 significant figures, '-' where there is no value."""
+
+    style = "table"
+
+    def __init__(self, fh, columns, engine_names=()):
+        super().__init__(fh, columns)
+        widths = []
+        for c in columns:
+            if c.name == "engine":
+                w = max([len(c.name)] + [len(n) for n in engine_names])
+            elif c.name == "status":
+                w = max(len(s) for s in list(SWEEP_REASONS) + [c.name])
+            elif c.kind == "flag":
+                w = max(len(c.name), 5)
+            else:
+                w = max(len(c.name), 12)
+            widths.append(w)
+        cells = [f"%-{w}s" if c.kind == "text" else f"%{w}s" for c, w in zip(columns, widths)]
+        if columns and columns[-1].kind == "text":
+            cells[-1] = "%s"                  # no trailing blanks
+        self._template = "  ".join(cells) + "\n"
+
+    def begin(self):
+        self.fh.write(self._template % tuple(c.name for c in self.columns))
+
+    def write(self, chunk):
+        cells = self._formatted(chunk)
+        template = self._template
+        self.fh.write("".join(template % row for row in zip(*cells)))
+        self.rows += len(cells[0])
+
+
+FORMATS = {"table": TableWriter, "csv": CsvWriter, "json": JsonWriter}
+_SUFFIXES = {".csv": "csv", ".json": "json", ".txt": "table", ".table": "table"}
+
+
+def choose_format(fmt: str | None, output: str | None, stdout_is_terminal: bool) -> str:
+    """--format if given; else from --output's suffix; else table on a terminal, CSV in a pipe."""
+    if fmt is not None:
+        if fmt not in FORMATS:
+            raise SpecError([f"--format: must be one of {', '.join(FORMATS)} (got {fmt!r})"])
+        return fmt
+    if output is not None:
+        suffix = os.path.splitext(output)[1].lower()
+        if suffix not in _SUFFIXES:
+            raise SpecError([f"--output {output}: cannot tell the format from the suffix {suffix or '(none)'!r} "
+                             f"(use .csv, .json or .txt, or give --format)"])
+        return _SUFFIXES[suffix]
+    return "table" if stdout_is_terminal else "csv"
+
+
+def writer_for(fmt: str, fh: TextIO, sweep: Sweep) -> _Writer:
+    if fmt == "table":
+        return TableWriter(fh, sweep.columns, [s.engine.name for s in sweep.specs])
+    return FORMATS[fmt](fh, sweep.columns)
+
+
+# ---------------------------------------------------------------------------- progress
+
+class Progress:
+    """A progress bar on ``stream`` (stderr), shown only once the sweep has run ``after_s``.
+
+    On a terminal it redraws one line; otherwise (a CI log) it prints a line every 10 %.
+    """
+
+    def __init__(self, stream: TextIO | None, total: int, after_s: float = 1.0, width: int = 30):
+        self.stream = stream
+        self.total = max(total, 1)
+        self.after_s = after_s
+        self.width = width
+        self.start = time.perf_counter()
+        self.shown = False
+        self._last_draw = 0.0
+        self._last_decile = -1
+        try:
+            self.tty = bool(stream is not None and stream.isatty())
+        except (AttributeError, ValueError):
+            self.tty = False
+
+    def update(self, done: int) -> None:
+        if self.stream is None:
+            return
+        now = time.perf_counter()
+        elapsed = now - self.start
+        if elapsed < self.after_s or done >= self.total and not self.shown:
+            return
+        fraction = done / self.total
+        if self.tty:
+            if now - self._last_draw < 0.1 and done < self.total:
+                return
+            self._last_draw = now
+            filled = int(self.width * fraction)
+            rate = done / elapsed if elapsed > 0 else 0.0
+            eta = (self.total - done) / rate if rate > 0 else math.inf
+            self.stream.write(f"\rsweep [{'#' * filled}{'.' * (self.width - filled)}] "
+                              f"{done}/{self.total} points  {elapsed:.1f} s  eta {eta:.0f} s ")
+        else:
+            decile = int(10 * fraction)
+            if decile == self._last_decile:
+                return
+            self._last_decile = decile
+            self.stream.write(f"sweep: {done}/{self.total} points ({100 * fraction:.0f} %) in {elapsed:.1f} s\n")
+        self.stream.flush()
+        self.shown = True
+
+    def close(self) -> None:
+        if self.shown and self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+# ---------------------------------------------------------------------------- the command
+
+def run_sweep(spec_paths, *, period=None, damping=None, load=None, fmt=None, output=None,
+              requires=(), plot=None, quiet=False, stdout: TextIO, stderr: TextIO,
+              chunk_points: int = CHUNK_POINTS) -> int:
+    """The body of ``dieselz sweep``: load, sweep, stream the rows, check, plot.
+
+    Every input is checked before any point is designed (SpecError). Rows go to ``stdout``
+    or, through an atomic writer, to ``output``; messages and progress to ``stderr``.
+    Returns the number of rows; raises RequirementFailed (after writing every row) when a
+    requirement is violated, OutputError when a file cannot be written.
+    """
+    from .files import atomic_writer
+    from .spec import load_spec
+
+    specs = [load_spec(p) for p in spec_paths]
+    sweep = Sweep.from_options(specs, period=period, damping=damping, load=load)
+    requirements = [parse_requirement(r, sweep.columns) for r in requires]
+    try:
+        terminal = stdout.isatty()
+    except (AttributeError, ValueError):
+        terminal = False
+    fmt = choose_format(fmt, output, terminal)
+    if plot is not None and not plot.lower().endswith(".png"):
+        raise SpecError([f"--plot {plot}: must be a .png file"])
+    keys = ["engine"] + [a.column for a in sweep.axes]
+    check = RequirementCheck(requirements, keys)
+    collect = _PlotData(sweep) if plot is not None else None
+    progress = Progress(None if quiet else stderr, sweep.total_points, after_s=PROGRESS_AFTER_S)
+
+    def stream(fh):
+        writer = writer_for(fmt, fh, sweep)
+        writer.begin()
+        done = 0
+        for chunk in sweep.chunks(chunk_points):
+            writer.write(chunk)
+            check.update(chunk)
+            if collect is not None:
+                collect.add(chunk)
+            done += len(chunk["status"])
+            progress.update(done)
+        writer.end()
+        return writer.rows
+
+    try:
+        if output is None:
+            try:
+                rows = stream(stdout)
+                stdout.flush()
+            except BrokenPipeError:
+                # The reader went away (`| head`): stop quietly, as a filter does.
+                _detach(stdout)
+                if requirements:
+                    raise OutputError("stdout was closed before the sweep finished; "
+                                      "the requirements were not checked") from None
+                return 0
+        else:
+            try:
+                with atomic_writer(output, "w", newline="") as fh:
+                    rows = stream(fh)
+            except OSError as exc:
+                raise OutputError(f"cannot write {output}: {exc.strerror or exc}") from None
+    finally:
+        progress.close()
+    if output is not None and not quiet:
+        stderr.write(f"wrote {rows} rows to {output}\n")
+    if collect is not None:
+        from .plots.sweep import plot_sweep
+        try:
+            plot_sweep(collect.result(), requirements, plot)
+        except OSError as exc:
+            raise OutputError(f"cannot write {plot}: {exc.strerror or exc}") from None
+        if not quiet:
+            stderr.write(f"wrote {plot}\n")
+    if check.failed:
+        for line in check.messages():
+            stderr.write(f"violated: {line}\n")
+        failed = sum(1 for n in check.violations if n)
+        raise RequirementFailed(f"{failed} of {len(requirements)} requirement(s) violated")
+    if requirements and not quiet:
+        stderr.write(f"all {len(requirements)} requirement(s) hold at {check.points} points\n")
+    return rows
+
+
+def _detach(stream) -> None:
+    """Point a closed pipe's descriptor at /dev/null so that the exit-time flush is silent."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, stream.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError, io.UnsupportedOperation):
+        pass
+
+
+PLOT_COLUMNS = ("gain_margin_db", "phase_margin_deg", "overshoot_pct", "settling_time_s")
+
+
+class _PlotData:
+    """Keeps the few columns the --plot figure needs (the rows themselves are streamed)."""
+
+    def __init__(self, sweep: Sweep):
+        self.sweep = sweep
+        self.keep = ["engine"] + [a.column for a in sweep.axes] + list(PLOT_COLUMNS)
+        self.parts: dict[str, list] = {k: [] for k in self.keep + ["ok"]}
+
+    def add(self, chunk):
+        for k in self.keep:
+            self.parts[k].append(np.array(chunk[k]))
+        self.parts["ok"].append(chunk["status"] == "ok")     # a bool, not a 96-byte string
+
+    def result(self) -> "SweepTable":
+        return SweepTable(
+            engines=tuple(s.engine.name for s in self.sweep.specs),
+            axes=tuple(a.column for a in self.sweep.axes),
+            columns={k: np.concatenate(v) if v else np.array([]) for k, v in self.parts.items()})
+
+
+@dataclass(frozen=True)
+class SweepTable:
+    """Columns of a whole sweep in memory (for the plot): ``columns[name]`` is an array;
+    ``columns["ok"]`` marks the points with a design."""
+
+    engines: tuple[str, ...]
+    axes: tuple[str, ...]           # swept columns, in AXIS_ORDER
+    columns: dict

@@ -1,0 +1,432 @@
+"""dieselz simulate: the governor on the nonlinear engine (1)-(5), injections at the firings.
+
+Reference values come from outside the module under test: the design's own closed loop (24),
+closed-form steady states of (1)-(5), an independent time-domain integration with the firings
+found by root finding, scipy's matrix exponential, and energy/fuel balances.
+"""
+
+import dataclasses
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from numpy.testing import assert_allclose
+
+from dieselz.cli import main
+from dieselz.closedloop import simulate_step
+from dieselz.errors import RequirementFailed, SpecError
+from dieselz.pipeline import design
+from dieselz.simulate import (
+    METRICS, PIGovernor, _flow, check_requirements, engine_constants, engine_derivatives, linear_matrices,
+    parse_requirement, simulate,
+)
+from dieselz.spec import load_spec
+
+ROOT = Path(__file__).resolve().parents[1]
+SPEC = ROOT / "engines" / "5rta58.toml"
+ENGINES = sorted((ROOT / "engines").glob("*.toml"))
+RPM = 30.0 / np.pi
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return load_spec(SPEC)
+
+
+@pytest.fixture(scope="module")
+def paper(spec):
+    return design(spec)
+
+
+def with_rack_max(spec, rack_max):
+    return dataclasses.replace(spec, engine=dataclasses.replace(spec.engine, rack_max=rack_max))
+
+
+# --- the model -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("path", ENGINES, ids=lambda p: p.stem)
+def test_jacobian_of_the_nonlinear_engine_is_the_design_model(path):
+    """Central differences of (1)-(5) at the operating point = dieselz.engine's linear model."""
+    s = load_spec(path)
+    d = design(s)
+    c = engine_constants(s)
+    a, b, p0 = linear_matrices(d.model)
+    assert_allclose(p0, c.power0_w, rtol=1e-12)
+
+    def f(x, rack, k1):     # x = [omega, P_e/P_e0]; returns d/dt of the same
+        dw, dp, _, _ = engine_derivatives(x[0], x[1] * c.power0_w, rack, k1, c)
+        return np.array([dw, dp / c.power0_w])
+
+    x0 = np.array([c.omega0_rad_s, 1.0])
+    k1 = c.propeller_k1_w_s3
+    assert_allclose(f(x0, c.rack0, k1), 0.0, atol=1e-12)          # the operating point is an equilibrium
+    jac = np.zeros((2, 2))
+    for i, h in enumerate((1e-5 * c.omega0_rad_s, 1e-5)):
+        e = np.zeros(2)
+        e[i] = h
+        jac[:, i] = (f(x0 + e, c.rack0, k1) - f(x0 - e, c.rack0, k1)) / (2 * h)
+    h = 1e-5
+    d_rack = (f(x0, c.rack0 + h, k1) - f(x0, c.rack0 - h, k1)) / (2 * h)
+    # dK1 such that dK1 omega0^3 = 1 P_e0: the load-step input of the linear model.
+    dk = 1e-5 * c.power0_w / c.omega0_rad_s**3
+    d_load = (f(x0, c.rack0, k1 + dk) - f(x0, c.rack0, k1 - dk)) / (2 * 1e-5)
+    assert_allclose(jac, a, rtol=1e-7, atol=1e-9 * np.abs(a).max())
+    assert_allclose(d_rack, b[:, 0], rtol=1e-7, atol=1e-9)
+    assert_allclose(d_load, b[:, 1], rtol=1e-7, atol=1e-9)
+    # ... which is Gp(s) (6): poles -1/T1, -1/T2 and gain Ks from the rack to the speed in rpm.
+    assert_allclose(np.sort(np.linalg.eigvals(a).real), [-1 / d.model.t1_s[0], -1 / d.model.t2_s[0]],
+                    rtol=1e-9)
+    assert_allclose(-np.linalg.solve(a, b[:, 0])[0] * RPM, d.model.gain_rpm_per_rack[0], rtol=1e-12)
+
+
+def test_flow_is_the_matrix_exponential(paper):
+    """The closed-form flow of the linear model against scipy's expm of the augmented system."""
+    from scipy.linalg import expm
+    a, b, _ = linear_matrices(paper.model)
+    aug = np.zeros((4, 4))
+    aug[:2, :2], aug[:2, 2:] = a, b
+    rng = np.random.default_rng(7)
+    x0, v, h = rng.normal(size=(40, 2)), rng.normal(size=(40, 2)), rng.uniform(0, 2.0, 40)
+    want = np.array([(expm(aug * t) @ np.r_[x, u])[:2] for x, u, t in zip(x0, v, h)])
+    got = _flow(a, b, -1 / paper.model.t1_s[0], -1 / paper.model.t2_s[0], x0, v, h)
+    assert_allclose(got, want, rtol=1e-12, atol=1e-13)
+
+
+def test_linear_prediction_is_the_design_closed_loop(spec, paper):
+    """At t = kT the linear prediction is (24) of `dieselz design`, scaled by the step."""
+    sim = simulate(spec, paper, setpoint_step_rpm=2.0, duration_s=5.0)
+    x, u = simulate_step(paper.loop, sim.linear_sample_time_s.size)
+    assert_allclose(sim.linear_sample_speed_rpm - 115.0, 2.0 * x, atol=1e-12)
+    assert_allclose(sim.linear_sample_rack - 0.73, 2.0 * u, atol=1e-13)
+    assert_allclose(np.diff(sim.linear_sample_time_s), paper.period_s[0], rtol=1e-12)
+
+
+# --- equilibrium and sampling ------------------------------------------------------------
+
+
+def test_equilibrium_holds_without_input(spec, paper):
+    sim = simulate(spec, paper, duration_s=10.0)
+    nl = sim.nonlinear
+    assert np.max(np.abs(nl.speed_rpm - 115.0)) < 1e-9
+    assert np.max(np.abs(nl.engine_power_w / 5963e3 - 1.0)) < 1e-11
+    assert np.all(nl.firing_rack == 0.73)
+    assert sim.time_at_rack_limit_s == 0.0
+    assert sim.metrics.recovery_time_s == 0.0
+
+
+@pytest.mark.parametrize("path", [SPEC, ROOT / "engines" / "w6l32.toml"], ids=lambda p: p.stem)
+def test_injection_period_is_the_firing_interval_at_the_operating_speed(path):
+    """2 pi/(N omega) for the two-stroke 5RTA58, 4 pi/(N omega) for the four-stroke W6L32."""
+    s = load_spec(path)
+    d = design(s)
+    sim = simulate(s, d, duration_s=2.0)
+    e = s.engine
+    expected = (2 if e.stroke == 2 else 4) * np.pi / (e.cylinders * e.rpm / RPM)
+    assert_allclose(np.diff(sim.nonlinear.firing_time_s), expected, rtol=1e-11)
+    assert_allclose([sim.sampling_period_min_s, sim.sampling_period_max_s], d.firing_interval_s[0], rtol=1e-11)
+    assert sim.nonlinear.firing_time_s[0] == 0.0
+    assert_allclose(np.diff(sim.nonlinear.crank_angle_rad[sim.nonlinear.is_firing]), expected * e.rpm / RPM,
+                    rtol=1e-13)
+
+
+def test_sampling_period_follows_the_speed(spec, paper):
+    """Each firing interval is 2 pi/N rad at the speed of that interval: between the bounds."""
+    sim = simulate(spec, paper, setpoint_step_rpm=-10.0, duration_s=4.0)
+    nl = sim.nonlinear
+    angle = 2 * np.pi / 5
+    idx = np.flatnonzero(nl.is_firing)
+    for k in range(idx.size - 1):
+        w = nl.speed_rpm[idx[k]:idx[k + 1] + 1] / RPM
+        period = nl.firing_time_s[k + 1] - nl.firing_time_s[k]
+        assert angle / w.max() * (1 - 1e-9) <= period <= angle / w.min() * (1 + 1e-9)
+    # The speed fell by 10 rpm, so the sampling period grew by about 115/105.
+    assert_allclose(sim.sampling_period_max_s / paper.period_s[0], 115 / 104.5, rtol=0.02)
+
+
+def test_time_domain_oracle(spec, paper):
+    """An independent integration in time (LSODA), firings found by root finding of theta."""
+    from scipy.integrate import solve_ivp
+    e, m = spec.engine, spec.model
+    w0, p0, J, eta = e.rpm / RPM, e.power_kw * 1e3, e.inertia_kgm2, m.transmission_efficiency
+    alpha, k1 = np.radians(m.pressure_buildup_deg), eta * p0 / (e.rpm / RPM) ** 3
+    r0, r1 = paper.controller.r[0]
+    angle = 2 * np.pi / e.cylinders
+    t_load, load = 1.0, 0.2
+
+    def rhs(_t, y, rack, k):
+        theta, w, p = y
+        target = p0 * (rack / e.rack) * (w / w0)                  # (1), (3)
+        return [w, (eta * p - k * w**3) / (J * w), (target - p) * w / alpha]   # (4), (5), (2)
+
+    y, t, kk, fire_t, fire_n = np.array([0.0, w0, p0]), 0.0, k1, [], []
+    u = e_prev = 0.0
+    for n in range(40):
+        e_k = e.rpm - y[1] * RPM
+        u += r0 * e_k + r1 * e_prev             # the rack stays well inside its limits here
+        e_prev = e_k
+        rack = e.rack + u
+        fire_t.append(t)
+        fire_n.append(y[1] * RPM)
+        ev = lambda _t, z, *a: z[0] - (n + 1) * angle  # noqa: E731
+        ev.terminal, ev.direction = True, 1
+        spans = [(t, t_load), (t_load, t + 1.0)] if t < t_load < t + 0.2 else [(t, t + 1.0)]
+        for a0, a1 in spans:
+            kk = k1 * (1 + load) if a0 >= t_load else kk
+            sol = solve_ivp(rhs, (a0, a1), y, method="LSODA", events=ev, args=(rack, kk),
+                            rtol=1e-11, atol=[1e-12, 1e-12 * w0, 1e-12 * p0])
+            y, t = sol.y[:, -1], sol.t[-1]
+            if sol.status == 1:
+                y, t = sol.y_events[0][0], sol.t_events[0][0]
+                break
+    sim = simulate(spec, paper, load_step=load, duration_s=fire_t[-1] + 1e-6)
+    assert_allclose(sim.nonlinear.firing_time_s[:40], fire_t, rtol=0, atol=1e-8)
+    assert_allclose(sim.nonlinear.firing_speed_rpm[:40], fire_n, rtol=0, atol=1e-6)
+    assert max(abs(np.array(fire_n) - 115)) > 2.0          # the load step did act
+
+
+def test_halving_the_tolerance_changes_nothing_visible(spec, paper):
+    a = simulate(spec, paper, setpoint_step_rpm=20.0, duration_s=5.0)
+    b = simulate(spec, paper, setpoint_step_rpm=20.0, duration_s=5.0, rtol=a.rtol / 2)
+    assert a.nonlinear.time_s.size == b.nonlinear.time_s.size
+    assert np.max(np.abs(a.nonlinear.speed_rpm - b.nonlinear.speed_rpm)) < 1e-7
+    assert np.max(np.abs(a.nonlinear.time_s - b.nonlinear.time_s)) < 1e-10
+
+
+# --- agreement with the linear model --------------------------------------------------------
+
+
+def test_small_step_agrees_with_the_linear_model(spec, paper):
+    """1 % of rated speed (1.15 rpm): measured largest |nonlinear - linear| = 0.22 % of the step.
+
+    The remaining difference is second order (the linearisation is exact to first order):
+    doubling the step doubles it as a fraction of the step.
+    """
+    small = simulate(spec, paper, setpoint_step_rpm=1.15, duration_s=5.0)
+    assert small.max_linear_difference_basis == "set-point step"
+    assert small.max_linear_difference_pct < 0.25                 # measured 0.2175 %
+    assert small.time_at_rack_limit_s == 0.0
+    down = simulate(spec, paper, setpoint_step_rpm=-1.15, duration_s=5.0)
+    assert down.max_linear_difference_pct < 0.25                  # measured 0.2236 %
+    double = simulate(spec, paper, setpoint_step_rpm=2.3, duration_s=5.0)
+    assert_allclose(double.max_linear_difference_pct / small.max_linear_difference_pct, 2.0, rtol=0.1)
+    tenth = simulate(spec, paper, setpoint_step_rpm=0.115, duration_s=5.0)
+    assert_allclose(tenth.max_linear_difference_pct / small.max_linear_difference_pct, 0.1, rtol=0.1)
+    # Metrics of the two responses agree too.
+    assert_allclose(small.metrics.speed_deviation_rpm, small.linear_metrics.speed_deviation_rpm, rtol=0.005)
+    assert abs(small.metrics.overshoot_pct - small.linear_metrics.overshoot_pct) < 0.3
+    assert abs(small.metrics.steady_state_error_rpm) < 1e-5
+
+
+def test_small_load_step_agrees_with_the_linear_model(spec, paper):
+    sim = simulate(spec, paper, load_step=0.01, duration_s=5.0)
+    assert sim.max_linear_difference_basis == "linear peak deviation"
+    assert sim.max_linear_difference_pct < 0.5
+    assert np.ptp(sim.nonlinear.speed_rpm[sim.nonlinear.time_s < 1.0]) < 1e-9   # nothing before t = 1 s
+    # The load step is an exact time event: there is an output row at t = 1 s.
+    assert np.any(sim.nonlinear.time_s == 1.0)
+    k1 = engine_constants(spec).propeller_k1_w_s3
+    after = sim.nonlinear.time_s >= 1.0
+    assert_allclose(sim.nonlinear.load_power_w[after],
+                    1.01 * k1 * (sim.nonlinear.speed_rpm[after] / RPM) ** 3, rtol=1e-13)
+
+
+# --- saturation and anti-windup ------------------------------------------------------------
+
+
+def test_large_step_saturates_at_the_closed_form_speed(spec, paper):
+    """+20 rpm asks more than full rack gives: the rack holds at 1 and the speed settles where
+    (1)-(5) balance at F_r = 1, omega/omega0 = sqrt(F_r/F_r0), while the linear model (rack up
+    to 1.5) reaches the set-point."""
+    sim = simulate(spec, paper, setpoint_step_rpm=20.0, duration_s=20.0)
+    nl = sim.nonlinear
+    assert nl.rack.max() <= 1.0 and nl.rack.min() >= 0.0
+    assert sim.rack_high_reached == 1.0 and sim.linear_sample_rack.max() > 1.4
+    assert_allclose(nl.speed_rpm[-1], 115 * math.sqrt(1 / 0.73), rtol=1e-6)
+    assert sim.metrics.steady_state_error_rpm > 0.3
+    assert sim.metrics.overshoot_pct == 0.0
+    assert abs(sim.linear_metrics.steady_state_error_rpm) < 1e-6
+    assert sim.max_linear_difference_pct > 30
+
+
+def test_rack_limiter_caps_the_rack_and_the_speed(spec, paper):
+    s = with_rack_max(spec, 0.8)
+    sim = simulate(s, paper, setpoint_step_rpm=10.0, duration_s=10.0)
+    assert sim.nonlinear.rack.max() == 0.8
+    assert_allclose(sim.nonlinear.speed_rpm[-1], 115 * math.sqrt(0.8 / 0.73), rtol=1e-5)
+    assert math.isinf(sim.metrics.recovery_time_s)          # 120.4 rpm never gets within 1 % of 125
+
+
+def test_governor_is_34_inside_the_limits_and_does_not_wind_up(paper):
+    r0, r1 = paper.controller.r[0]
+    rng = np.random.default_rng(3)
+    errors = rng.normal(scale=2.0, size=200)
+    free = PIGovernor(r0, r1)
+    u = e_prev = 0.0
+    for e in errors:                       # (34): u(k) = u(k-1) + r0 e(k) + r1 e(k-1)
+        u, e_prev = u + r0 * e + r1 * e_prev, e
+        assert free.update(e) == pytest.approx(u, abs=1e-12)
+    # 100 samples pushed against the upper limit, then the error turns: the rack leaves the
+    # limit at the first sample, because the integrator held while at the limit. A free
+    # integrator would have gathered 100 (r0 + r1) 10 = 0.44 of rack and stayed at the limit.
+    gov = PIGovernor(r0, r1, -0.73, 0.27)
+    for _ in range(100):
+        assert gov.update(10.0) == 0.27                    # r0 x 10 rpm = 0.40 > 0.27
+    assert gov.integral == 0.0
+    assert gov.update(-1.0) < 0.27
+    assert gov.update(-1.0) < 0.27
+
+
+def test_little_overshoot_after_leaving_a_limit(spec, paper):
+    """Run against the limiter, then off it as the speed comes in: no overshoot from windup."""
+    s = with_rack_max(spec, 0.8)
+    sim = simulate(s, paper, setpoint_step_rpm=5.3, duration_s=10.0)   # needs rack 0.7988 < 0.8
+    assert sim.time_at_rack_limit_s > 1.0 and sim.nonlinear.rack.max() == 0.8
+    assert sim.nonlinear.rack[-1] < 0.8 and abs(sim.metrics.steady_state_error_rpm) < 1e-3
+    assert sim.metrics.overshoot_pct < 1.0                  # measured 0 %; linear, unlimited: 4.6 %
+    down = simulate(spec, paper, setpoint_step_rpm=-30.0, duration_s=10.0)
+    assert down.nonlinear.rack.min() == 0.0 and down.time_at_rack_limit_s > 0.2
+    assert down.metrics.overshoot_pct < 1.0                 # measured 0 %: no undershoot below 85 rpm
+    up = simulate(spec, paper, setpoint_step_rpm=10.0, duration_s=10.0)
+    assert up.time_at_rack_limit_s > 0.2
+    assert up.metrics.overshoot_pct < 1.0
+    assert up.metrics.recovery_time_s < 1.0                 # measured 0.86 s (linear, unlimited: 0.45 s)
+
+
+@settings(max_examples=12)
+@given(step=st.floats(-40.0, 40.0), rack_max=st.floats(0.74, 1.0))
+def test_rack_stays_in_its_limits_and_energy_balances(spec, paper, step, rack_max):
+    sim = simulate(with_rack_max(spec, rack_max), paper, setpoint_step_rpm=step, duration_s=3.0)
+    nl = sim.nonlinear
+    assert nl.rack.min() >= 0.0 and nl.rack.max() <= rack_max
+    assert np.all(np.diff(nl.time_s) > 0)
+    assert abs(sim.energy.residual_j) < 1e-7 * sim.energy.shaft_energy_j
+    assert nl.time_s[-1] == 3.0
+
+
+# --- energy and fuel -------------------------------------------------------------------
+
+
+def test_energy_and_fuel_balance(spec, paper):
+    """(4) integrated: shaft - load = kinetic energy change, by the solver's quadrature and by
+    Simpson's rule on the output; the fuel integral equals Kp F_r(k) x firing angle summed."""
+    from scipy.integrate import simpson
+    sim = simulate(spec, paper, setpoint_step_rpm=5.0, duration_s=6.0)
+    nl, e, c = sim.nonlinear, sim.energy, engine_constants(spec)
+    assert e.kinetic_energy_change_j > 1e5
+    assert abs(e.residual_j) < 1e-6 * e.kinetic_energy_change_j
+    net = c.transmission_efficiency * nl.engine_power_w - nl.load_power_w
+    assert_allclose(simpson(net, x=nl.time_s), e.kinetic_energy_change_j, rtol=1e-5)
+    w = nl.speed_rpm / RPM
+    assert_allclose(0.5 * c.inertia_kgm2 * (w[-1] ** 2 - w[0] ** 2), e.kinetic_energy_change_j, rtol=1e-12)
+    spans = np.diff(np.append(nl.crank_angle_rad[nl.is_firing], nl.crank_angle_rad[-1]))
+    injected = np.sum(c.pump_kg_rad * nl.firing_rack * spans)
+    assert_allclose(e.fuel_mass_kg, injected, rtol=1e-10)
+    assert_allclose(e.injected_fuel_kg, injected, rtol=1e-12)
+
+
+# --- metrics and requirements ----------------------------------------------------------
+
+
+def test_load_step_metrics(spec, paper):
+    sim = simulate(spec, paper, load_step=0.10)
+    m = sim.metrics
+    assert sim.nonlinear.speed_rpm.min() == pytest.approx(115 - m.speed_deviation_rpm, abs=1e-12)
+    assert m.speed_deviation_pct == pytest.approx(100 * m.speed_deviation_rpm / 115)
+    assert math.isnan(m.overshoot_pct)
+    # Recovery: after it, the speed stays within 1 % of 115 rpm; just before it, it did not.
+    t, n = sim.nonlinear.time_s, sim.nonlinear.speed_rpm
+    t_rec = 1.0 + m.recovery_time_s
+    assert np.all(np.abs(n[t > t_rec + 1e-9] - 115) <= 1.15)
+    assert np.any(np.abs(n[(t < t_rec) & (t > t_rec - 0.02)] - 115) > 1.15)
+    assert 0.3 < m.recovery_time_s < 5.0 and m.speed_deviation_pct < 10.0
+    assert sim.sampling_period_max_s > sim.firing_interval_s          # slower after the load step
+
+
+def test_requirement_parsing():
+    r = parse_requirement(" recovery_time_s <= 5 ")
+    assert (r.column, r.op, r.limit) == ("recovery_time_s", "<=", 5.0)
+    assert parse_requirement("speed_deviation_pct>-1e-3").limit == -1e-3
+    for bad in ("recovery_time_s = 5", "recovery_time_s <= five", "<= 5", "recovery_time_s <=", ""):
+        with pytest.raises(SpecError):
+            parse_requirement(bad)
+    with pytest.raises(SpecError, match="unknown"):
+        parse_requirement("settling_time_s<=5")
+    values = dict.fromkeys(METRICS, 1.0)
+    check_requirements([parse_requirement("recovery_time_s<=5")], values)
+    with pytest.raises(RequirementFailed, match="not within the run"):
+        check_requirements([parse_requirement("recovery_time_s<=5")], values | {"recovery_time_s": math.inf})
+    with pytest.raises(RequirementFailed) as info:      # every violated gate is listed
+        check_requirements([parse_requirement("speed_deviation_pct<0.5"),
+                            parse_requirement("rack_high_reached>=2")], values)
+    assert "speed_deviation_pct" in str(info.value) and "rack_high_reached" in str(info.value)
+    with pytest.raises(SpecError, match="not defined"):
+        check_requirements([parse_requirement("overshoot_pct<=5")], values | {"overshoot_pct": math.nan})
+
+
+def test_bad_inputs_are_spec_errors(spec, paper):
+    with pytest.raises(SpecError) as info:
+        simulate(spec, paper, setpoint_step_rpm=-200.0, load_step=-1.0, duration_s=0.0)
+    text = str(info.value)
+    for key in ("--setpoint-step", "--load-step", "--duration"):
+        assert key in text
+
+
+# --- CLI -------------------------------------------------------------------------------
+
+
+def run(*args):
+    return CliRunner().invoke(main, ["simulate", str(SPEC), *args], catch_exceptions=False)
+
+
+def test_cli_json_and_files(tmp_path):
+    res = run("--setpoint-step", "2", "--json", "--out", str(tmp_path))
+    assert res.exit_code == 0, res.stderr
+    rep = json.loads(res.stdout)
+    assert rep["inputs"]["setpoint_rpm"] == 117.0
+    assert set(METRICS) <= set(rep["metrics"])
+    assert rep["metrics"]["max_linear_difference_pct"] < 1.0
+    assert rep["governor"]["anti_windup"].startswith("conditional integration")
+    assert sorted(Path(f).name for f in rep["files"]) == ["sim.csv", "sim.png"]
+    png = (tmp_path / "sim.png").read_bytes()
+    assert png.startswith(b"\x89PNG\r\n\x1a\n") and b"Software" not in png
+    lines = (tmp_path / "sim.csv").read_text().splitlines()
+    assert lines[0].split(",")[:3] == ["time_s", "crank_angle_deg", "speed_rpm"]
+    rows = np.array([[float(v) for v in line.split(",")] for line in lines[1:]])
+    assert rows[0, 0] == 0.0 and rows[-1, 0] == 10.0
+    assert int(rows[:, -1].sum()) == rep["metrics"]["firings"]
+    assert "wrote" in res.stderr and "wrote" not in res.stdout
+
+
+def test_cli_requirements_gate_the_exit_code(tmp_path):
+    ok = run("--load-step", "0.10", "--no-plots", "--out", str(tmp_path),
+             "--require", "speed_deviation_pct<=10", "--require", "recovery_time_s<=5")
+    assert ok.exit_code == 0, ok.stderr
+    assert "peak speed deviation" in ok.stdout
+    assert not (tmp_path / "sim.png").exists() and (tmp_path / "sim.csv").exists()
+    bad = run("--load-step", "0.10", "--no-plots", "--out", str(tmp_path), "--require", "recovery_time_s<=0.1")
+    assert bad.exit_code == 1
+    assert "recovery_time_s" in bad.stderr and "peak speed deviation" in bad.stdout
+    for expr in ("recovery_time_s=5", "nonsense<=1"):
+        res = run("--no-plots", "--out", str(tmp_path), "--require", expr)
+        assert res.exit_code == 2 and "--require" in res.stderr
+
+
+def test_cli_bad_options_exit_2(tmp_path):
+    res = run("--setpoint-step", "2", "--load-step", "0.1", "--out", str(tmp_path))
+    assert res.exit_code == 2 and "one disturbance" in res.stderr
+    res = run("--duration", "-1", "--out", str(tmp_path))
+    assert res.exit_code == 2 and "--duration" in res.stderr
+
+
+def test_maths_does_not_import_matplotlib():
+    code = "import sys, dieselz.simulate; print('matplotlib' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

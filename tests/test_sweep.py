@@ -1,0 +1,354 @@
+"""dieselz sweep: axes, rows equal to `dieselz design`, python-control agreement, --require
+exit codes, CSV/JSON shape, rows for points without a design, chunking, streams."""
+
+import csv
+import importlib.util
+import io
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from hypothesis import given, strategies as st
+from numpy.testing import assert_allclose, assert_array_equal
+
+from dieselz import sweep as sw
+from dieselz.cli import main
+from dieselz.errors import SpecError
+from dieselz.spec import load_spec
+
+ROOT = Path(__file__).resolve().parents[1]
+SPEC = str(ROOT / "engines" / "5rta58.toml")
+SPEC2 = str(ROOT / "engines" / "w6l32.toml")
+
+RESULT_COLUMNS = ["damping_ratio", "period_s", "controller_gain", "r0", "r1", "gain_margin_db",
+                  "gain_margin_w", "phase_margin_deg", "phase_margin_w", "overshoot_pct",
+                  "rise_time_s", "settling_time_s", "closed_loop_stable", "status"]
+LOAD_COLUMNS = ["load", "rpm", "power_kw", "fuel_rate_kg_s", "rack"]
+
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
+
+
+def sweep_json(*args):
+    res = run("sweep", *args, "--format", "json", "--quiet")
+    assert res.exit_code == 0, res.stderr
+    return json.loads(res.stdout)
+
+
+# ----------------------------------------------------------------------------- axes
+
+@given(start=st.floats(1e-4, 10.0), stop=st.floats(1e-4, 10.0), n=st.integers(1, 3000))
+def test_axis_values_are_exactly_linspace(start, stop, n):
+    axis = sw.parse_axis("--period", f"{start!r}:{stop!r}:{n}")
+    assert_array_equal(axis.values, np.linspace(start, stop, n))
+    some = np.array([0, n // 2, n - 1])
+    assert_array_equal(axis.values_at(some), np.linspace(start, stop, n)[some])
+
+
+def test_axis_comma_list_and_huge_axis_costs_nothing():
+    assert sw.parse_axis("--damping", "0.5, 0.7,0.9").values.tolist() == [0.5, 0.7, 0.9]
+    huge = sw.parse_axis("--period", "0.01:1:1000000000000")       # never materialised
+    assert huge.count == 10**12
+    assert huge.values_at([0, 10**12 - 1]).tolist() == [0.01, 1.0]
+
+
+@pytest.mark.parametrize("option, text, message", [
+    ("--period", "0.02:0.6:x", "--period: N must be an integer >= 1 (got 'x')"),
+    ("--period", "0.02:0.6:0", "--period: N must be an integer >= 1 (got '0')"),
+    ("--period", "0.02:0.6:2.5", "--period: N must be an integer >= 1 (got '2.5')"),
+    ("--period", "0.02:0.6", "--period: expected START:STOP:N"),
+    ("--period", "a:0.6:5", "--period: START must be a number (got 'a')"),
+    ("--period", "0:0.6:5", "--period: START must be > 0 (got 0)"),
+    ("--period", "0.1:inf:5", "--period: STOP must be finite"),
+    ("--damping", "0.5:1.2:3", "--damping: STOP must be < 1 (got 1.2)"),
+    ("--damping", "0.5,,0.7", "--damping: value 2 of 3 is empty"),
+    ("--load", "0.5,-1", "--load: value 2 of 2 must be > 0 (got -1)"),
+    ("--load", "", "--load: empty"),
+])
+def test_axis_errors_name_the_option_and_the_position(option, text, message):
+    with pytest.raises(SpecError) as info:
+        sw.parse_axis(option, text)
+    assert message in str(info.value)
+    res = run("sweep", SPEC, option, text)
+    assert res.exit_code == 2
+    assert message in res.stderr and res.stdout == ""
+
+
+# ----------------------------------------------------------------------------- equal to `dieselz design`
+
+def _design_json(tmp_path, spec_path, *overrides):
+    res = run("design", spec_path, *overrides, "--json", "--no-plots", "--out", tmp_path / "design")
+    assert res.exit_code == 0, res.stderr
+    return json.loads(res.stdout)
+
+
+def _assert_row_is_design(row, rep):
+    """Every number of the row against the design report, to 1e-9 relative (None = inf/NaN)."""
+    pairs = {
+        "period_s": rep["sampling"]["period_s"],
+        "controller_gain": rep["controller"]["gain"],
+        "r0": rep["controller"]["r"][0],
+        "r1": rep["controller"]["r"][1],
+        "gain_margin_db": rep["margins"]["gain_margin_db"],
+        "gain_margin_w": rep["margins"]["gain_margin_w"],
+        "phase_margin_deg": rep["margins"]["phase_margin_deg"],
+        "phase_margin_w": rep["margins"]["phase_margin_w"],
+        "overshoot_pct": rep["step"]["overshoot_pct"],
+        "rise_time_s": rep["step"]["rise_time_s"],
+        "settling_time_s": rep["step"]["settling_time_s"],
+    }
+    assert row["status"] == rep["controller"]["status"] == "ok"
+    assert row["closed_loop_stable"] is rep["closed_loop"]["stable"]
+    assert row["damping_ratio"] == rep["controller"]["damping_ratio_target"]
+    for name, expected in pairs.items():
+        if expected is None:
+            assert row[name] is None, name
+        else:
+            assert_allclose(row[name], expected, rtol=1e-9, atol=0, err_msg=name)
+
+
+def test_rows_equal_dieselz_design_on_a_grid(tmp_path):
+    rows = sweep_json(SPEC, "--damping", "0.35:0.9:4", "--period", "0.015:0.6:30")
+    assert len(rows) == 120
+    rng = np.random.default_rng(3)
+    picks = sorted(set(rng.choice(len(rows), 5, replace=False).tolist()) | {0, 29, 119})
+    for i in picks:
+        row = rows[i]
+        rep = _design_json(tmp_path, SPEC, "--period", repr(row["period_s"]),
+                           "--damping", repr(row["damping_ratio"]))
+        _assert_row_is_design(row, rep)
+
+
+def test_load_rows_equal_dieselz_design_of_the_moved_operating_point(tmp_path):
+    spec = load_spec(SPEC)
+    rows = sweep_json(SPEC, "--load", "0.25:1.0:50")
+    e = spec.engine
+    for row in (rows[0], rows[17], rows[-1]):
+        L = row["load"]
+        # The propeller law at constant efficiency, from (1), (3) and (5).
+        assert_allclose([row["rpm"], row["power_kw"], row["fuel_rate_kg_s"], row["rack"]],
+                        [L ** (1 / 3) * e.rpm, L * e.power_kw, L * e.fuel_rate_kg_s, L ** (2 / 3) * e.rack],
+                        rtol=1e-14)
+        text = Path(SPEC).read_text()
+        for key in ("rpm", "power_kw", "fuel_rate_kg_s", "rack"):
+            old = f"{key} = {getattr(e, key)!r}"
+            assert old in text
+            text = text.replace(old, f"{key} = {row[key]!r}")
+        moved = tmp_path / f"moved_{L:.3f}.toml"
+        moved.write_text(text)
+        rep = _design_json(tmp_path, moved)          # the period: that point's firing interval
+        assert rep["sampling"]["source"] == "firing"
+        _assert_row_is_design(row, rep)
+    assert rows[-1]["load"] == 1.0 and rows[-1]["rpm"] == e.rpm and rows[-1]["rack"] == e.rack
+
+
+def test_chunking_does_not_change_a_single_bit():
+    sweep = sw.Sweep.from_options([load_spec(SPEC), load_spec(SPEC2)], damping="0.05,0.6",
+                                  period="0.01:2:37")
+    def table(chunk_points):
+        chunks = list(sweep.chunks(chunk_points))
+        return {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
+    whole, small = table(10_000), table(7)
+    assert len(whole["status"]) == sweep.total_points == 2 * 2 * 37
+    for k in whole:
+        if whole[k].dtype.kind == "f":
+            assert_array_equal(whole[k], small[k], err_msg=k)
+        else:
+            assert whole[k].tolist() == small[k].tolist(), k
+
+
+# ----------------------------------------------------------------------------- python-control
+
+def _pycontrol():
+    path = ROOT / "bench" / "pycontrol_loop.py"
+    spec = importlib.util.spec_from_file_location("pycontrol_loop", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.pycontrol_point
+
+
+@pytest.mark.parametrize("period_s, zeta", [(0.02, 0.7), (0.1, 0.5), (0.25, 0.8)])
+def test_rows_agree_with_the_python_control_loop(period_s, zeta):
+    """The benchmark's baseline is an independent oracle: c2d, brentq, stability_margins, step_info."""
+    pytest.importorskip("control")
+    from dieselz.pipeline import design
+    spec = load_spec(SPEC)
+    row = sweep_json(SPEC, "--period", repr(period_s), "--damping", repr(zeta))[0]
+    d = design(spec.with_overrides(period_s=period_s, damping_ratio=zeta))
+    m = d.model
+    ref = _pycontrol()(float(m.gain_rpm_per_rack[0]), float(m.t1_s[0]), float(m.t2_s[0]), period_s, zeta,
+                       step_samples=int(d.step.samples[0]) + 64)
+    assert ref["status"] == row["status"] == "ok"
+    assert_allclose(row["controller_gain"], ref["controller_gain"], rtol=1e-9)
+    assert_allclose(row["r1"], ref["r1"], rtol=1e-8)
+    assert_allclose(row["gain_margin_db"], ref["gain_margin_db"], rtol=1e-7)
+    assert_allclose(row["phase_margin_deg"], ref["phase_margin_deg"], rtol=1e-7)
+    # python-control reports rad/s; the row has the w-plane w = tan(omega T / 2).
+    assert_allclose(row["gain_margin_w"], math.tan(ref["gain_margin_rad_s"] * period_s / 2), rtol=1e-6)
+    assert_allclose(row["phase_margin_w"], math.tan(ref["phase_margin_rad_s"] * period_s / 2), rtol=1e-6)
+    assert_allclose(row["overshoot_pct"], ref["overshoot_pct"], rtol=1e-7)
+    assert_allclose(row["rise_time_s"], ref["rise_time_s"], rtol=1e-12)
+    assert_allclose(row["settling_time_s"], ref["settling_time_s"], rtol=1e-12)
+
+
+# ----------------------------------------------------------------------------- --require
+
+REQS = ["--require", "gain_margin_db>=6", "--require", "phase_margin_deg >= 45",
+        "--require", "overshoot_pct<=10"]
+
+
+def test_require_holds_exit_0():
+    res = run("sweep", SPEC, "--period", "0.02:0.6:50", *REQS, "--format", "csv")
+    assert res.exit_code == 0, res.stderr
+    assert len(list(csv.DictReader(io.StringIO(res.stdout)))) == 50
+    assert "3 requirement(s) hold at 50 points" in res.stderr
+
+
+def test_require_violated_exit_1_with_count_and_worst_point_and_every_row_written():
+    res = run("sweep", SPEC, "--period", "0.02:0.6:50", "--require", "gain_margin_db>=12",
+              "--require", "overshoot_pct<4.5", "--format", "csv")
+    assert res.exit_code == 1
+    rows = list(csv.DictReader(io.StringIO(res.stdout)))
+    assert len(rows) == 50                                       # the table is still complete
+    gm = np.array([float(r["gain_margin_db"]) for r in rows])
+    over = np.array([float(r["overshoot_pct"]) for r in rows])
+    n_gm, n_over = int(np.sum(~(gm >= 12))), int(np.sum(~(over < 4.5)))
+    assert 0 < n_gm < 50 and 0 < n_over < 50
+    assert f"gain_margin_db >= 12: {n_gm} of 50 points violate" in res.stderr
+    assert f"overshoot_pct < 4.5: {n_over} of 50 points violate" in res.stderr
+    worst = rows[int(np.argmin(gm))]
+    assert f"worst gain_margin_db = {gm.min():.6g} at engine=Sulzer 5RTA58, period_s={float(worst['period_s']):.6g}" in res.stderr
+    assert "2 of 2 requirement(s) violated" in res.stderr
+
+
+def test_a_point_without_a_design_violates_every_requirement():
+    res = run("sweep", SPEC, "--damping", "0.05", "--period", "0.05,3", "--require", "gain_margin_db>=1",
+              "--format", "csv")
+    assert res.exit_code == 1
+    assert "1 of 2 points violate; worst no design (damping_unreachable) at" in res.stderr
+
+
+@pytest.mark.parametrize("expr, message", [
+    ("gain_margin_db=>6", "operator '=' is not supported"),
+    ("gain_margin_db 6", "expected <column> <op> <number>"),
+    ("gain_margin_db>=abc", "limit must be a number (got 'abc')"),
+    ("gain_margin_db==6", "operator '==' is not supported"),
+    ("gm_db>=6", "unknown column 'gm_db'"),
+    ("status>=1", "column 'status' is text"),
+    ("load>=0.5", "unknown column 'load'"),              # not a column unless --load is swept
+])
+def test_bad_require_exit_2(expr, message):
+    res = run("sweep", SPEC, "--period", "0.1,0.2", "--require", expr)
+    assert res.exit_code == 2
+    assert message in res.stderr and res.stdout == ""
+
+
+# ----------------------------------------------------------------------------- shape
+
+def test_csv_and_json_have_the_same_rows_and_columns(tmp_path):
+    args = (SPEC, SPEC2, "--damping", "0.5,0.8", "--period", "0.1:0.6:6")
+    res = run("sweep", *args, "--format", "csv", "--quiet")
+    assert res.exit_code == 0
+    reader = csv.reader(io.StringIO(res.stdout))
+    header = next(reader)
+    body = list(reader)
+    assert header == ["engine"] + RESULT_COLUMNS
+    assert len(body) == 2 * 2 * 6 and all(len(r) == len(header) for r in body)
+    assert {r[0] for r in body} == {"Sulzer 5RTA58", load_spec(SPEC2).engine.name}
+    records = sweep_json(*args)
+    assert len(records) == len(body) and all(list(r) == header for r in records)
+    for line, rec in zip(body, records):
+        for name, cell in zip(header, line):
+            value = rec[name]
+            if isinstance(value, str):
+                assert cell == value
+            elif isinstance(value, bool):
+                assert cell == ("true" if value else "false")
+            elif value is None:
+                assert cell in ("inf", "-inf", "")            # JSON null: inf or no value
+            else:
+                assert float(cell) == value                    # CSV floats are exact (repr)
+    # The gain margin at the Nyquist point: w = inf is "inf" in CSV and null in JSON.
+    nyquist = [i for i, r in enumerate(body) if r[header.index("gain_margin_w")] == "inf"]
+    assert nyquist and all(records[i]["gain_margin_w"] is None for i in nyquist)
+
+
+def test_output_file_format_from_suffix_and_atomic(tmp_path):
+    out = tmp_path / "sweep.json"
+    res = run("sweep", SPEC, "--period", "0.05:0.5:10", "--output", out)
+    assert res.exit_code == 0 and res.stdout == ""
+    assert f"wrote 10 rows to {out}" in res.stderr
+    assert len(json.loads(out.read_text())) == 10
+    assert sorted(os.listdir(tmp_path)) == ["sweep.json"]          # no temporary left behind
+    res = run("sweep", SPEC, "--period", "0.1", "--output", tmp_path / "sweep.xlsx")
+    assert res.exit_code == 2 and "cannot tell the format" in res.stderr
+
+
+def test_table_is_aligned_with_dashes_for_no_value():
+    res = run("sweep", SPEC, "--damping", "0.05", "--period", "0.05,3", "--format", "table")
+    assert res.exit_code == 0
+    lines = res.stdout.splitlines()
+    assert len(lines) == 3 and lines[0].split() == ["engine"] + RESULT_COLUMNS
+    assert lines[2].rstrip().endswith("damping_unreachable") and " - " in lines[2]
+    assert lines[1].index("ok") == lines[2].index("damping_unreachable") == lines[0].index("status")
+
+
+# ----------------------------------------------------------------------------- points without a design
+
+def test_unreachable_damping_and_rack_above_full_are_rows_with_a_reason():
+    rows = sweep_json(SPEC, "--damping", "0.05,0.5", "--period", "0.05,1,3")
+    status = {(r["damping_ratio"], r["period_s"]): r["status"] for r in rows}
+    assert status[(0.05, 0.05)] == "ok" and status[(0.5, 1.0)] == "ok"
+    assert status[(0.05, 1.0)] == status[(0.05, 3.0)] == status[(0.5, 3.0)] == "damping_unreachable"
+    for r in rows:
+        if r["status"] != "ok":
+            assert r["controller_gain"] is None and r["gain_margin_db"] is None
+            assert r["closed_loop_stable"] is None and r["period_s"] > 0
+    # rack0 = 0.73: full rack at L = 0.73^-1.5 = 1.603.
+    rows = sweep_json(SPEC, "--load", "1.0,1.6,1.61,2.0")
+    assert [r["status"] for r in rows] == ["ok", "ok", "rack_above_full", "rack_above_full"]
+    assert rows[2]["rack"] > 1.0 > rows[1]["rack"]
+    assert rows[2]["controller_gain"] is None and rows[2]["rpm"] > rows[1]["rpm"]
+    assert set(sw.SWEEP_REASONS) >= {r["status"] for r in rows}
+
+
+# ----------------------------------------------------------------------------- streams
+
+def test_progress_goes_to_stderr_only_and_quiet_hides_it(monkeypatch):
+    monkeypatch.setattr(sw, "PROGRESS_AFTER_S", 0.0)
+    res = run("sweep", SPEC, "--period", "0.02:0.6:9000", "--format", "csv")
+    assert res.exit_code == 0
+    assert "sweep: " in res.stderr and "points" in res.stderr
+    rows = list(csv.DictReader(io.StringIO(res.stdout)))
+    assert len(rows) == 9000 and all(r["status"] == "ok" for r in rows)
+    quiet = run("sweep", SPEC, "--period", "0.02:0.6:9000", "--format", "csv", "--quiet")
+    assert quiet.stderr == "" and quiet.stdout == res.stdout
+
+
+def test_sweep_without_plot_imports_neither_scipy_nor_matplotlib(tmp_path):
+    code = ("import sys; from dieselz.cli import main\n"
+            "try:\n    main(['sweep', sys.argv[1], '--period', '0.1,0.2', '-o', sys.argv[2]])\n"
+            "except SystemExit as e:\n    assert e.code in (0, None), e.code\n"
+            "print(sorted(m for m in ('scipy', 'matplotlib', 'control') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code, SPEC, str(tmp_path / "s.csv")],
+                         capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+
+
+def test_plot_is_written(tmp_path):
+    pytest.importorskip("matplotlib")
+    png = tmp_path / "sweep.png"
+    res = run("sweep", SPEC, "--damping", "0.5,0.7", "--period", "0.05:0.6:20", "--plot", png,
+              "--require", "gain_margin_db>=12", "-o", tmp_path / "s.csv")
+    assert res.exit_code == 1                     # the requirement fails, the plot is still drawn
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert f"wrote {png}" in res.stderr
+    res = run("sweep", SPEC, "--period", "0.1", "--plot", tmp_path / "sweep.pdf")
+    assert res.exit_code == 2 and "must be a .png file" in res.stderr
