@@ -159,11 +159,17 @@ def solve_diophantine(a, b, alpha):
     rhs = alpha_asc - known
     finite = np.all(np.isfinite(S), axis=(-2, -1)) & np.all(np.isfinite(rhs), axis=-1)
     S_safe = np.where(finite[..., None, None], S, np.eye(2 * n - 1))
-    sv = np.linalg.svd(S_safe, compute_uv=False)
-    singular = ~finite | (sv[..., -1] <= 1e-12 * sv[..., 0])
-    S_solve = np.where(singular[..., None, None], np.eye(2 * n - 1), S_safe)
-    x = np.linalg.solve(S_solve, np.where(singular[..., None], 0.0, rhs)[..., None])[..., 0]
-    x = np.where(singular[..., None], np.nan, x)
+    # Equilibrate the columns (the a- and b-columns differ by the plant gain, ~1e2 rpm per
+    # rack) so that only a genuine common root of A and B, not the units, reads as singular.
+    col = np.max(np.abs(S_safe), axis=-2)
+    zero_col = np.any(col == 0.0, axis=-1)
+    col = np.where(col == 0.0, 1.0, col)
+    S_eq = S_safe / col[..., None, :]
+    sv = np.linalg.svd(S_eq, compute_uv=False)
+    singular = ~finite | zero_col | (sv[..., -1] <= 1e-12 * sv[..., 0])
+    S_solve = np.where(singular[..., None, None], np.eye(2 * n - 1), S_eq)
+    y = np.linalg.solve(S_solve, np.where(singular[..., None], 0.0, rhs)[..., None])[..., 0]
+    x = np.where(singular[..., None], np.nan, y / col)
     p = np.concatenate([np.ones(x.shape[:-1] + (1,)), x[..., : n - 1][..., ::-1]], axis=-1)
     r = x[..., n - 1:][..., ::-1]
     return p, r, singular, S, rhs
