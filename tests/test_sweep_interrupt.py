@@ -1,0 +1,42 @@
+"""Ctrl-C in the middle of a sweep leaves no partial or temporary output file (issue 5)."""
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SPEC = str(ROOT / "engines" / "5rta58.toml")
+DIESELZ = str(Path(sys.executable).with_name("dieselz"))
+
+
+@pytest.mark.skipif(not os.path.exists(DIESELZ), reason="console script not installed")
+@pytest.mark.parametrize("suffix", ["csv", "json"])
+def test_sigint_mid_sweep_leaves_no_file_and_a_rerun_is_clean(tmp_path, suffix):
+    out = tmp_path / f"sweep.{suffix}"
+    out.write_text("previous run\n")              # a file from an earlier run must survive
+    proc = subprocess.Popen([DIESELZ, "sweep", SPEC, "--period", "0.02:0.6:2000000", "--output", str(out), "-q"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # Wait until the sweep is streaming into its temporary file, then interrupt it.
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not [p for p in os.listdir(tmp_path) if p.endswith(".tmp")]:
+        time.sleep(0.05)
+    assert proc.poll() is None, proc.communicate()
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    assert sorted(os.listdir(tmp_path)) == [out.name]
+    assert out.read_text() == "previous run\n"
+    # A re-run replaces the old file whole.
+    res = subprocess.run([DIESELZ, "sweep", SPEC, "--period", "0.05:0.3:7", "--output", str(tmp_path / "s.csv"), "-q"],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    rows = list(csv.DictReader((tmp_path / "s.csv").open()))
+    assert len(rows) == 7 and all(r["status"] == "ok" for r in rows)
