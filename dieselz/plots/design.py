@@ -14,40 +14,23 @@ on the result and the matplotlib version.
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
 from pathlib import Path
 
 import matplotlib
-import matplotlib.style
 import matplotlib.ticker
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
 from ..closedloop import intersample_step, simulate_step
 from ..design import root_locus
 from ..engine import continuous_step
-from ..files import atomic_writer
 from ..frequency import open_loop, open_loop_at_w, w_to_rad_s
+from ._common import figure, save, style
 
 __all__ = ["plot_step", "plot_bode", "plot_rootlocus", "plot_openloop", "write_design_plots"]
 
-DPI = 110
 BAND = 0.02                      # the +-2 % settling band of StepMetrics and the open-loop metrics
-
-# Fixed settings on top of matplotlib's default style: a user's matplotlibrc must not
-# change the pictures (nor their bytes).
-_RC = {
-    "font.size": 9.0,
-    "axes.titlesize": 10.0,
-    "legend.fontsize": 8.0,
-    "legend.framealpha": 0.9,
-    "axes.grid": True,
-    "grid.alpha": 0.35,
-    "savefig.dpi": DPI,
-}
 
 _SPEED = "tab:blue"
 _SAMPLES = "tab:orange"
@@ -67,27 +50,6 @@ def _single(d):
         raise ValueError(f"a design plot draws one design point; this result holds {size} "
                          "(select one point of the sweep first)")
     return d
-
-
-def _style():
-    """Context: matplotlib defaults plus _RC, whatever the user's configuration."""
-    stack = contextlib.ExitStack()
-    stack.enter_context(matplotlib.style.context("default"))
-    stack.enter_context(matplotlib.rc_context(_RC))
-    return stack
-
-
-def _figure(width, height) -> Figure:
-    fig = Figure(figsize=(width, height), layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def _save(fig: Figure, path) -> Path:
-    path = Path(path)
-    with atomic_writer(path, "wb") as fh:
-        fig.savefig(fh, format="png", dpi=DPI, metadata={"Software": None})
-    return path
 
 
 def _title(d, what: str) -> str:
@@ -142,8 +104,8 @@ def plot_step(d, path) -> Path:
     t_settle = _first(d.step.settling_time_s)
     ks = _first(d.model.gain_rpm_per_rack)
 
-    with _style():
-        fig = _figure(8.0, 6.4)
+    with style():
+        fig = figure(8.0, 6.4)
         ax, ax_u = fig.subplots(2, 1, sharex=True, height_ratios=[2.2, 1.0])
         ax.axhspan(final * (1 - BAND), final * (1 + BAND), color=_LIMIT, alpha=0.10, lw=0,
                    label=f"±{BAND:.0%} band")
@@ -194,7 +156,7 @@ def plot_step(d, path) -> Path:
         ax_u.set_ylabel("rack u\n(fraction of travel)")
         ax_u.set_xlim(0.0, t[-1])
         ax_u.legend(loc="upper right")
-        return _save(fig, path)
+        return save(fig, path)
 
 
 # ---------------------------------------------------------------------------------------
@@ -222,8 +184,8 @@ def plot_bode(d, path) -> Path:
     pm, pm_w = _first(m.phase_margin_deg), _first(m.phase_margin_w)
     nyquist = math.pi / T
 
-    with _style():
-        fig = _figure(8.0, 6.6)
+    with style():
+        fig = figure(8.0, 6.6)
         ax_m, ax_p = fig.subplots(2, 1, sharex=True)
         ax_m.semilogx(w, mag_db, color=_SPEED, lw=1.6, label="|Gc G| at z = (1 + jw)/(1 − jw)")
         ax_m.axhline(0.0, color="0.2", lw=0.9, label="0 dB")
@@ -271,7 +233,7 @@ def plot_bode(d, path) -> Path:
             a.grid(True, which="minor", alpha=0.15)
         ax_m.legend(loc="upper right")
         ax_p.legend(loc="upper right")
-        return _save(fig, path)
+        return save(fig, path)
 
 
 # ---------------------------------------------------------------------------------------
@@ -394,8 +356,8 @@ def plot_rootlocus(d, path) -> Path:
     pair = poles_cl[poles_cl.imag > 1e-12]
     zp = pair[0] if pair.size else None
 
-    with _style():
-        fig = _figure(12.0, 7.4)
+    with style():
+        fig = figure(12.0, 7.4)
         ax, zoom = fig.subplots(1, 2)
         for a in (ax, zoom):
             contour = _draw_z_plane(a, zeta_target, labels=a is ax)
@@ -464,7 +426,7 @@ def plot_rootlocus(d, path) -> Path:
         fig.suptitle(_title(d, "root locus of Gc(z)G(z) against the controller gain K"))
         handles, labels_ = ax.get_legend_handles_labels()
         fig.legend(handles, labels_, loc="outside lower center", ncol=3)
-        return _save(fig, path)
+        return save(fig, path)
 
 
 # ---------------------------------------------------------------------------------------
@@ -499,8 +461,8 @@ def plot_openloop(d, path) -> Path:
     # the response is monotone: the 10 % and 90 % times by interpolation of the drawn curve
     t10, t90 = np.interp([0.1 * ks, 0.9 * ks], y, t)
 
-    with _style():
-        fig = _figure(8.0, 5.2)
+    with style():
+        fig = figure(8.0, 5.2)
         ax = fig.subplots()
         ax.axhspan(ks * (1 - BAND), ks * (1 + BAND), color=_LIMIT, alpha=0.10, lw=0, label=f"±{BAND:.0%} band")
         ax.axhline(ks, color=_LIMIT, lw=1.0, ls="--", label=f"steady-state gain Ks = {ks:.5g} rpm per unit rack")
@@ -530,7 +492,7 @@ def plot_openloop(d, path) -> Path:
         ax.set_ylabel("shaft speed change x (rpm)")
         ax.set_title(_title(d, "open-loop response to a unit rack step"))
         ax.legend(loc="lower right")
-        return _save(fig, path)
+        return save(fig, path)
 
 
 # ---------------------------------------------------------------------------------------

@@ -10,41 +10,19 @@ matplotlib's default style plus fixed settings, saved without the software tag.
 
 from __future__ import annotations
 
-import contextlib
 from pathlib import Path
 
-import matplotlib
-import matplotlib.style
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
-from ..files import atomic_writer
+from ._common import figure, save, style
 
 __all__ = ["plot_simulation"]
 
-DPI = 110
-_RC = {
-    "font.size": 9.0,
-    "axes.titlesize": 10.0,
-    "legend.fontsize": 8.0,
-    "legend.framealpha": 0.9,
-    "axes.grid": True,
-    "grid.alpha": 0.35,
-    "savefig.dpi": DPI,
-}
 _NONLINEAR = "tab:blue"
 _LINEAR = "tab:orange"
 _SETPOINT = "black"
 _LIMIT = "tab:red"
 _ZOOM_FIRINGS = 12           # firings shown in the zoom after the disturbance
-
-
-def _style():
-    stack = contextlib.ExitStack()
-    stack.enter_context(matplotlib.style.context("default"))
-    stack.enter_context(matplotlib.rc_context(_RC))
-    return stack
 
 
 def _what(sim) -> str:
@@ -79,9 +57,8 @@ def plot_simulation(sim, path) -> Path:
     """Draw sim.png for a ``Simulation`` and write it atomically; returns the path."""
     nl, c = sim.nonlinear, sim.constants
     t_end = float(nl.time_s[-1])
-    with _style():
-        fig = Figure(figsize=(10.5, 9.0), layout="constrained")
-        FigureCanvasAgg(fig)
+    with style():
+        fig = figure(10.5, 9.0)
         grid = fig.add_gridspec(3, 2, height_ratios=[2.6, 1.7, 1.9])
         ax_n = fig.add_subplot(grid[0, :])
         ax_r = fig.add_subplot(grid[1, :], sharex=ax_n)
@@ -181,10 +158,7 @@ def plot_simulation(sim, path) -> Path:
         ax_t.set_title(f"sampling period {1e3 * sim.sampling_period_min_s:.4g} to "
                        f"{1e3 * sim.sampling_period_max_s:.4g} ms")
         ax_t.legend(loc="best")
-        path = Path(path)
-        with atomic_writer(path, "wb") as fh:
-            fig.savefig(fh, format="png", dpi=DPI, metadata={"Software": None})
-    return path
+        return save(fig, path)
 
 
 def _seconds(x: float) -> str:

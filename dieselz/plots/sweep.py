@@ -7,30 +7,16 @@ pyplot) under matplotlib's default style, saved atomically without the software 
 
 from __future__ import annotations
 
-import contextlib
 import math
 from pathlib import Path
 
 import matplotlib
-import matplotlib.style
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
-from ..files import atomic_writer
+from ._common import figure, save, style
 
 __all__ = ["plot_sweep"]
 
-DPI = 110
-_RC = {
-    "font.size": 9.0,
-    "axes.titlesize": 10.0,
-    "legend.fontsize": 8.0,
-    "legend.framealpha": 0.9,
-    "axes.grid": True,
-    "grid.alpha": 0.35,
-    "savefig.dpi": DPI,
-}
 _LIMIT = "tab:red"
 _OP_SIGNS = {">=": "≥", "<=": "≤", ">": ">", "<": "<"}
 _MAX_LABELLED = 10                 # legend entries; more lines are coloured but not all named
@@ -48,13 +34,6 @@ AXIS_LABELS = {
     "damping_ratio": ("target damping ratio ζ", "ζ = {:.3g}"),
     "load": ("load L (fraction of the spec's operating power, propeller law)", "L = {:.3g}"),
 }
-
-
-def _style():
-    stack = contextlib.ExitStack()
-    stack.enter_context(matplotlib.style.context("default"))
-    stack.enter_context(matplotlib.rc_context(_RC))
-    return stack
 
 
 def _x_axis(table) -> str:
@@ -107,9 +86,8 @@ def plot_sweep(table, requirements, path) -> Path:
     x_all = np.asarray(cols[x_name] if x_name in cols else cols["period_s"], dtype=float)
     ok_all = np.asarray(cols["ok"], dtype=bool)
     groups = _groups(table, x_name)
-    with _style():
-        fig = Figure(figsize=(11.0, 7.6), layout="constrained")
-        FigureCanvasAgg(fig)
+    with style():
+        fig = figure(11.0, 7.6)
         axes = fig.subplots(2, 2, sharex=True)
         n_lines = len(groups)
         cmap = matplotlib.colormaps["viridis"]
@@ -157,7 +135,4 @@ def plot_sweep(table, requirements, path) -> Path:
         n_points = len(x_all)
         fig.suptitle(f"{names}: governor sweep over {x_label.split(' (')[0]}  ({n_points} points"
                      f"{', ' + fixed if fixed else ''})")
-        path = Path(path)
-        with atomic_writer(path, "wb") as fh:
-            fig.savefig(fh, format="png", dpi=DPI, metadata={"Software": None})
-    return path
+        return save(fig, path)

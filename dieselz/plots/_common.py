@@ -1,0 +1,52 @@
+"""What every dieselz figure shares: a fixed style, an Agg-backed Figure, an atomic save.
+
+Fixed settings on top of matplotlib's default style, so that a user's matplotlibrc changes
+neither the pictures nor their bytes; no pyplot, so nothing depends on a display.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from pathlib import Path
+
+import matplotlib
+import matplotlib.style
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from ..files import atomic_writer
+
+DPI = 110
+RC = {
+    "font.size": 9.0,
+    "axes.titlesize": 10.0,
+    "legend.fontsize": 8.0,
+    "legend.framealpha": 0.9,
+    "axes.grid": True,
+    "grid.alpha": 0.35,
+    "savefig.dpi": DPI,
+}
+
+
+def style() -> contextlib.ExitStack:
+    """Context: matplotlib's defaults plus RC, whatever the user's configuration."""
+    stack = contextlib.ExitStack()
+    stack.enter_context(matplotlib.style.context("default"))
+    stack.enter_context(matplotlib.rc_context(RC))
+    return stack
+
+
+def figure(width, height, **kwargs) -> Figure:
+    """A constrained-layout Figure on the Agg canvas, ``width`` x ``height`` inches."""
+    kwargs.setdefault("layout", "constrained")
+    fig = Figure(figsize=(width, height), **kwargs)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def save(fig: Figure, path) -> Path:
+    """Write ``fig`` as a deterministic PNG (no Software tag) through a temporary file."""
+    path = Path(path)
+    with atomic_writer(path, "wb") as fh:
+        fig.savefig(fh, format="png", dpi=DPI, metadata={"Software": None})
+    return path
