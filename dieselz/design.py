@@ -28,7 +28,7 @@ REASONS = {
     "degenerate_plant": "the sampled plant is degenerate (non-finite or non-positive b1, b2)",
 }
 
-_BISECTIONS = 64   # halves the bracket (0, pi) below 1e-18 rad: full double precision
+_MAX_STEPS = 100   # safeguarded Newton: ends in ~10 steps; 100 bisections alone would reach 1e-30 rad
 
 
 @dataclass(frozen=True)
@@ -70,7 +70,8 @@ def damping_gain(b1, b2, pole, damping_ratio):
     centred on the zero -b2/b1, which encloses the origin (b1 > 0, b2 >= 0, pole > 0), so it
     is r = rho_c(theta) in polar form, rising with theta. The constant-damping contour is the
     spiral r = exp(-kappa theta), kappa = zeta/sqrt(1 - zeta^2). F(theta) = -kappa theta - ln rho_c(theta)
-    falls strictly on (0, pi): one crossing at most, found by bisection; none when F(pi) >= 0.
+    falls strictly on (0, pi): one crossing at most, found to full precision by Newton's method
+    inside a bisection bracket; none when F(pi) >= 0.
     Returns (K, z) with NaN where unreachable, and the boolean mask of reachable points.
     """
     b1, b2, pole, zeta = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (b1, b2, pole, damping_ratio)))
@@ -78,29 +79,46 @@ def damping_gain(b1, b2, pole, damping_ratio):
     c = (1.0 + pole) * b2 + pole * b1
 
     def f(theta):
-        cos = np.cos(theta)
-        rho_c = (-b2 * cos + np.sqrt(b2 * b2 * cos * cos + b1 * c)) / b1
-        return -kappa * theta - np.log(rho_c)
+        """F(theta) and F'(theta)."""
+        cos, sin = np.cos(theta), np.sin(theta)
+        root = np.sqrt(b2 * b2 * cos * cos + b1 * c)
+        rho_c = (-b2 * cos + root) / b1
+        d_rho = b2 * sin * (1.0 - b2 * cos / root) / b1
+        return -kappa * theta - np.log(rho_c), -kappa - d_rho / rho_c
 
-    with np.errstate(divide="ignore", invalid="ignore"):
-        reachable = f(np.pi) < 0.0
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        reachable = f(np.pi)[0] < 0.0
+        # Newton's method kept inside the bracket (lo, hi), which shrinks at every step; where
+        # a Newton step would leave the bracket, bisect. Quadratic convergence from a few
+        # bisections on, so the loop ends in ~10 steps with the bracket at rounding level.
         lo = np.zeros_like(b1)
         hi = np.full_like(b1, np.pi)
-        for _ in range(_BISECTIONS):
-            mid = 0.5 * (lo + hi)
-            above = f(mid) > 0.0
-            lo = np.where(above, mid, lo)
-            hi = np.where(above, hi, mid)
-        theta = 0.5 * (lo + hi)
-        z = np.exp(-kappa * theta) * np.exp(1j * theta)
-        # K from the real part of the root pair: Re z = (1 + pole - K b1)/2.
-        gain = (1.0 + pole - 2.0 * z.real) / b1
+        theta = np.full_like(b1, 0.5 * np.pi)
+        converged = ~reachable
+        for _ in range(_MAX_STEPS):
+            value, slope = f(theta)
+            above = value > 0.0
+            lo = np.where(above, theta, lo)
+            hi = np.where(above, hi, theta)
+            step = theta - value / slope
+            inside = np.isfinite(step) & (step >= lo) & (step <= hi)
+            new = np.where(inside, step, 0.5 * (lo + hi))
+            # A point is done once a step moves it by a few ulps, or F is at its rounding
+            # level; it then stays put.
+            eps = np.finfo(float).eps
+            converged = (converged | (np.abs(new - theta) <= 4.0 * eps * theta)
+                         | (np.abs(value) <= 8.0 * eps * (1.0 + kappa * theta)))
+            theta = np.where(converged, theta, new)
+            if np.all(converged):
+                break
+        rho = np.exp(-kappa * theta)
+        z = rho * np.exp(1j * theta)
+        # K from Re z = (1 + pole - K b1)/2, written as 2 (1 - Re z) - (1 - pole) with
+        # 1 - Re z = (1 - rho) cos + 2 sin^2(theta/2): no cancellation when z is near 1.
+        one_minus_re = -np.expm1(-kappa * theta) * np.cos(theta) + 2.0 * np.sin(0.5 * theta) ** 2
+        gain = (2.0 * one_minus_re - (1.0 - pole)) / b1
     gain = np.where(reachable, gain, np.nan)
-    # The pair for this K, from the real polynomial (so that it is exactly the closed loop's).
-    c1 = gain * b1 - 1.0 - pole
-    c0 = pole + gain * b2
-    with np.errstate(invalid="ignore"):
-        z = -0.5 * c1 + 1j * np.sqrt(np.maximum(c0 - 0.25 * c1 * c1, 0.0))
+    z = np.where(reachable, z, np.nan)
     return gain, z, reachable
 
 

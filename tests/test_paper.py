@@ -247,7 +247,8 @@ def test_controller_state_space_35(d):
     # 4.26e-3 = r1 - r0 p1 = 0.04086 - 0.0366 from the printed r0, r1: ours is 4.2449e-3, and
     # the propagated rounding is 5.5e-5 (+5e-6 for the printing).
     L = d.loop
-    assert_array_equal(L.a_c[0], [[1.0]])
+    # A_c = -p1, and p1 comes out of the linear solve of (33): -1 to rounding (a few ulps).
+    assert_allclose(L.a_c[0], [[1.0]], rtol=0, atol=1e-14)
     assert_array_equal(L.c_c[0], [1.0])
     check_derived(L.b_c[0, 0], "4.26e-3", lambda r0, r1: r1 + r0, "0.04086", "-0.0366")
     assert_allclose(one(L.d_c), 0.04086, rtol=0, atol=half_ulp("0.04086"))
@@ -268,7 +269,8 @@ def test_closed_loop_state_space_37(d):
     #   A[0,1] = -b_c b2,  A[0,2] = -b_c b1,  A[2,1] = -a2 - r0 b2,  A[2,2] = -a1 - r0 b1.
     L = d.loop
     A, bs, cs = L.a_s[0], L.b_s[0], L.c_s[0]
-    assert_array_equal(A[:, 0], [1.0, 0.0, 1.0])
+    assert_allclose(A[0, 0], 1.0, rtol=0, atol=1e-14)        # -p1, from the solve of (33)
+    assert_array_equal(A[1:, 0], [0.0, 1.0])                  # structural: h c_c
     assert_array_equal(A[1], [0.0, 0.0, 1.0])
     r = ("0.04086", "-0.0366")
     check_derived(A[0, 1], "-8.97e-3", lambda r0, r1, b2: -(r0 + r1) * b2, *r, "2.1046")
