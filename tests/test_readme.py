@@ -42,3 +42,13 @@ def test_readme_reference_is_the_help_text(args):
         return
     assert name in blocks, f"README has no reference block for {name}"
     assert blocks[name]["body"] == expected
+
+
+def test_readme_python_example_runs(tmp_path, monkeypatch):
+    import shutil
+    text = README.read_text(encoding="utf-8")
+    code = re.search(r"## From Python\n\n```python\n(.*?)```", text, re.S).group(1)
+    shutil.copytree(README.parent / "engines", tmp_path / "engines")
+    monkeypatch.chdir(tmp_path)
+    exec(compile(code, "README.md", "exec"), {})
+    assert (tmp_path / "bode.png").read_bytes()[:4] == b"\x89PNG"
