@@ -17,6 +17,7 @@ from .sampling import SampledPlant
 
 __all__ = [
     "Controller", "REASONS", "damping_gain", "sylvester_matrix", "solve_diophantine",
+    "solve_diophantine_integral",
     "poly_from_roots", "design_controller", "damping_of",
 ]
 
@@ -49,6 +50,8 @@ class Controller:
     sylvester: np.ndarray
     rhs: np.ndarray
     status: np.ndarray
+    diophantine_r: np.ndarray      # r0, r1 as (33) returns them, p1 = -1 imposed
+    diophantine_z3: np.ndarray     # the third pole (33) returns: the cancelled slow pole
 
     @property
     def ok(self) -> np.ndarray:
@@ -193,21 +196,91 @@ def solve_diophantine(a, b, alpha):
     return p, r, singular, S, rhs
 
 
+def solve_diophantine_integral(a, b, chosen):
+    """The paper's way of solving (33): P(z) = (z - 1) Pbar(z) imposed (21), one pole free.
+
+    With 2n-2 chosen closed-loop poles (monic ``chosen`` = C(z), descending, degree 2n-2)
+    solve (z - 1) Pbar(z) A(z) + R(z) B(z) = (z - z3) C(z) for Pbar = [1, pbar_1 ..
+    pbar_{n-2}], R = [r0 .. r_{n-1}] and the last pole z3: linear in all of them, 2n-1
+    equations (the coefficients of z^0 .. z^{2n-2}). For the PI governor (n = 2) the
+    unknowns are r1, r0, z3, and z3 comes out as the cancelled plant pole, as in the paper.
+    Returns (p, r, z3, singular) with p = (z - 1) Pbar = [1, p1 .. p_{n-1}].
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    chosen = np.asarray(chosen, dtype=float)
+    n = b.shape[-1]
+    size = 2 * n - 1
+    batch = a.shape[:-1]
+    a_int = np.concatenate([a, np.zeros(batch + (1,))], axis=-1)
+    a_int[..., 1:] -= a                                   # (z - 1) A(z), descending, degree n+1
+    ai_asc, b_asc, c_asc = a_int[..., ::-1], b[..., ::-1], chosen[..., ::-1]
+    M = np.zeros(batch + (size, size))
+    rhs = np.zeros(batch + (size,))
+    for k in range(size):
+        for i in range(n - 2):                            # pbar_{n-2-i} multiplies z^i (z-1)A
+            j = k - i
+            if 0 <= j <= n + 1:
+                M[..., k, i] = ai_asc[..., j]
+        for i in range(n):                                # r_{n-1-i} multiplies z^i B
+            j = k - i
+            if 0 <= j < n:
+                M[..., k, n - 2 + i] = b_asc[..., j]
+        if k <= 2 * n - 2:                                # + z3 C(z) moved to the left
+            M[..., k, size - 1] = c_asc[..., k]
+        # right-hand side: z C(z) - z^{n-2} (z - 1) A(z)
+        rhs[..., k] = (c_asc[..., k - 1] if k >= 1 else 0.0) - (ai_asc[..., k - (n - 2)] if 0 <= k - (n - 2) <= n + 1 else 0.0)
+    finite = np.all(np.isfinite(M), axis=(-2, -1)) & np.all(np.isfinite(rhs), axis=-1)
+    M_safe = np.where(finite[..., None, None], M, np.eye(size))
+    col = np.max(np.abs(M_safe), axis=-2)
+    zero_col = np.any(col == 0.0, axis=-1)
+    col = np.where(col == 0.0, 1.0, col)
+    M_eq = M_safe / col[..., None, :]
+    sv = np.linalg.svd(M_eq, compute_uv=False)
+    singular = ~finite | zero_col | (sv[..., -1] <= 1e-12 * sv[..., 0])
+    y = np.linalg.solve(np.where(singular[..., None, None], np.eye(size), M_eq),
+                        np.where(singular[..., None], 0.0, rhs)[..., None])[..., 0]
+    x = np.where(singular[..., None], np.nan, y / col)
+    pbar = np.concatenate([np.ones(batch + (1,)), x[..., : n - 2][..., ::-1]], axis=-1)
+    p = np.concatenate([pbar, np.zeros(batch + (1,))], axis=-1)
+    p[..., 1:] -= pbar                                    # (z - 1) Pbar(z)
+    r = x[..., n - 2: size - 1][..., ::-1]
+    return p, r, x[..., -1], singular
+
+
 def design_controller(plant: SampledPlant, damping_ratio) -> Controller:
-    """Design the PI governor of (30)-(34) for every point of the batch."""
+    """Design the PI governor of (30)-(34) for every point of the batch.
+
+    The dominant pair comes from the root locus of the cancelled loop at the target damping;
+    the Diophantine equation is then solved as the paper solves (33): the integrator
+    p1 = -1 imposed, r0, r1 and the third pole z3 unknown, z3 returning the slow plant pole.
+    The Sylvester matrix of (17) at the resulting poles is kept for the report, and its
+    singularity (a plant zero on a plant pole) refuses the point.
+    """
     b1, b2 = plant.b[..., 0], plant.b[..., 1]
     z_fast, z_slow = plant.poles[..., 0], plant.poles[..., 1]
     zeta = np.broadcast_to(np.asarray(damping_ratio, dtype=float), b1.shape)
     degenerate = ~(np.isfinite(b1) & np.isfinite(b2) & (b1 > 0.0) & (b2 >= 0.0))
     b1s = np.where(degenerate, 1.0, b1)
     b2s = np.where(degenerate, 0.0, b2)
+    b = np.stack([b1s, b2s], axis=-1)
     gain, z_dom, reachable = damping_gain(b1s, b2s, z_fast, zeta)
-    # (32): the three closed-loop poles - the dominant pair and the cancelled slow pole.
-    target = np.stack([z_dom, np.conj(z_dom), z_slow + 0j], axis=-1)
-    alpha = poly_from_roots(np.where(reachable[..., None], target, 0.0))
-    p, r, singular, S, rhs = solve_diophantine(plant.a, np.stack([b1s, b2s], axis=-1), alpha)
+    pair = np.where(reachable[..., None], np.stack([z_dom, np.conj(z_dom)], axis=-1), 0.0)
+    _, r_dio, z3, singular_int = solve_diophantine_integral(plant.a, b, poly_from_roots(pair))
+    # The controller itself is (30) as designed: Kc (z - z_slow)/(z - 1), so that the zero sits
+    # on the slow pole and the integrator on z = 1 exactly; the Diophantine solution, which
+    # agrees to rounding (its z3 is the slow pole), is reported beside it. In z-coefficients
+    # it loses digits when the poles crowd z = 1 (T << T2); (30) does not.
+    one = np.ones_like(b1)
+    p = np.stack([one, -one], axis=-1)
+    r = np.stack([gain, -gain * z_slow], axis=-1)
+    # (32): the three closed-loop poles, and (17)'s matrix and right-hand side at them.
+    target = np.concatenate([pair, z_slow[..., None] + 0j], axis=-1)
+    S, known = sylvester_matrix(plant.a, b)
+    rhs = poly_from_roots(target)[..., ::-1][..., :3] - known
+    _, _, singular, _, _ = solve_diophantine(plant.a, b, poly_from_roots(target))
     status = np.full(b1.shape, "ok", dtype="<U24")
-    status = np.where(singular, "sylvester_singular", status)
+    status = np.where(singular | singular_int, "sylvester_singular", status)
     status = np.where(~reachable, "damping_unreachable", status)
     status = np.where(degenerate, "degenerate_plant", status)
     bad = status != "ok"
@@ -218,7 +291,8 @@ def design_controller(plant: SampledPlant, damping_ratio) -> Controller:
     return Controller(
         damping_ratio=zeta, gain=r[..., 0], zero=zero, r=r, p=p,
         target_poles=np.where(bad[..., None], np.nan, target),
-        sylvester=S, rhs=rhs, status=status)
+        sylvester=S, rhs=rhs, status=status,
+        diophantine_r=np.where(bad[..., None], np.nan, r_dio), diophantine_z3=np.where(bad, np.nan, z3))
 
 
 def root_locus(plant: SampledPlant, ctrl: Controller, gains) -> np.ndarray:

@@ -91,6 +91,11 @@ def design_report(d, files=()) -> dict:
                 "rhs": _arr(row(c.rhs)),
             },
             "target_poles": _arr(row(c.target_poles)),
+            "diophantine": {
+                "note": "(33) solved with p1 = -1 imposed and z3 unknown; agrees with r to rounding",
+                "r": _arr(row(c.diophantine_r)),
+                "z3": _num(g(c.diophantine_z3)),
+            },
             "state_space": {"A": _arr(row(lp.a_c)), "b": _arr(row(lp.b_c)), "c": _arr(row(lp.c_c)),
                             "d": _num(g(lp.d_c))},
         },
@@ -238,7 +243,8 @@ def to_markdown(rep: dict) -> str:
     lines += [f"  | {S[k][0]:.6g} | {S[k][1]:.6g} | {S[k][2]:.6g} | {rhs[k]:.6g} |" for k in range(3)]
     lines += [
         "",
-        f"  solution p1 = {c['p'][1]:.6g}, r1 = {r1:.6g}, r0 = {r0:.6g}",
+        f"  the paper's way (p1 = −1 imposed, z3 unknown) returns r0 = {c['diophantine']['r'][0]:.6g},"
+        f" r1 = {c['diophantine']['r'][1]:.6g} and z3 = {c['diophantine']['z3']:.6g} (the cancelled slow pole)",
         "",
         "## Closed loop (24), (25)",
         "",
