@@ -8,10 +8,10 @@ matplotlib are imported inside the commands that need them, so `dieselz --help` 
 
 from __future__ import annotations
 
-import functools
 import os
 import sys
 import traceback
+import warnings
 
 import click
 
@@ -36,6 +36,14 @@ class _Group(click.Group):
     """Maps the library's exceptions to exit codes for every subcommand."""
 
     def invoke(self, ctx):
+        with warnings.catch_warnings():
+            # numpy's RuntimeWarnings (overflow, 0/0) on absurd but valid inputs are the NaNs that
+            # become a documented reason; they are not messages for the user (DIESELZ_DEBUG=1 shows them).
+            if not os.environ.get("DIESELZ_DEBUG"):
+                warnings.filterwarnings("ignore", category=RuntimeWarning, module=r"dieselz(\.|$)")
+            return self._invoke_mapping_errors(ctx)
+
+    def _invoke_mapping_errors(self, ctx):
         try:
             return super().invoke(ctx)
         except (click.exceptions.ClickException, click.exceptions.Exit, click.exceptions.Abort):

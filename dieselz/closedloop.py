@@ -165,10 +165,14 @@ def _horizon(poles, a_s, e0, c_s, stable):
         coef = np.linalg.solve(vecs, e0[repeated][..., None].astype(complex))[..., 0]
         g[repeated] = np.abs(np.einsum("...i,...ij->...j", c_s[repeated].astype(complex), vecs) * coef)
         lam[repeated] = ev
-    rho = np.max(np.abs(lam), axis=-1)
-    total = np.sum(g, axis=-1)
+    # sum_i g_i |lambda_i|^k <= n max_i g_i |lambda_i|^k: each mode needs its own k_i, so a
+    # mode with a negligible residue (the cancelled slow pole) costs nothing.
+    rho = np.abs(lam)
     with np.errstate(divide="ignore", invalid="ignore"):
-        k = np.log(_TAIL / np.maximum(total, 1e-300)) / np.log(np.where(rho > 0, rho, 1e-300))
+        k_i = np.log(_TAIL / (size * np.maximum(g, 1e-300))) / np.log(np.where(rho > 0, rho, 1e-300))
+    k_i = np.where((g > 0) & (rho > 0) & np.isfinite(k_i), np.maximum(k_i, 0.0), 0.0)
+    k_i = np.where(stable[..., None] & (rho >= 1.0) & (g > 0), np.inf, k_i)
+    k = np.max(k_i, axis=-1)
     k = np.where(stable & np.isfinite(k), np.maximum(k, 1.0), np.nan)
     return k
 
@@ -253,6 +257,9 @@ def step_metrics(loop: ClosedLoop, period_s, band: float = 0.02) -> StepMetrics:
         overshoot = np.maximum(0.0, (peak - y_ss) / y_ss) * 100.0
     rise = np.where((k10 >= 0) & (k90 >= 0), (k90 - k10) * T, nan)
     settle = (last_out + 1) * T
+    # A point still outside the band when the simulation cap stopped it has no settling time.
+    capped = ok & ~(np.nan_to_num(horizon, nan=0.0) + 1 <= _MAX_SAMPLES)
+    settle = np.where(capped, np.nan, settle)
     return StepMetrics(
         final_value=np.where(ok, y_ss, nan),
         overshoot_pct=np.where(ok, overshoot, nan),

@@ -25,9 +25,17 @@ __all__ = [
 REASONS = {
     "ok": "designed",
     "damping_unreachable": "the root locus never reaches the target damping ratio",
-    "sylvester_singular": "the Sylvester matrix of (17) is singular (a plant zero cancels a plant pole)",
+    "sylvester_singular": "the Sylvester matrix of (17) is singular to working precision "
+                          "(a plant zero cancels, or nearly cancels, a plant pole)",
     "degenerate_plant": "the sampled plant is degenerate (non-finite or non-positive b1, b2)",
+    "numerically_unreliable": "the closed loop built from the design is unstable or misses the target "
+                              "damping by more than 1e-6: the period is too far from the engine's time "
+                              "constants for double precision",
 }
+
+# A design is only called "ok" when its own closed loop, computed independently of the
+# gain solve (eigenvalues of (24)), is stable with the target damping to this tolerance.
+VERIFY_DAMPING_TOL = 1e-6
 
 _MAX_STEPS = 100   # safeguarded Newton: ends in ~10 steps; 100 bisections alone would reach 1e-30 rad
 

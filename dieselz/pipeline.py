@@ -6,13 +6,13 @@ a spec through it as a batch of one.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
 
 from .closedloop import ClosedLoop, StepMetrics, close_loop, step_metrics
-from .design import Controller, design_controller
+from .design import VERIFY_DAMPING_TOL, Controller, design_controller
 from .engine import LinearModel, linearise, open_loop_step_metrics
 from .errors import DesignError
 from .frequency import Margins, margins, open_loop
@@ -81,6 +81,18 @@ def design_points(*, cylinders, stroke, rpm, power_kw, fuel_rate_kg_s, rack, ine
     plant = zoh(model.gain_rpm_per_rack, model.t1_s, model.t2_s, T)
     ctrl = design_controller(plant, zeta)
     loop = close_loop(plant, ctrl)
+    # Never call a point "ok" whose own closed loop is unstable or off the target damping
+    # (possible only far outside the model's time scales, where rounding takes over).
+    # The damping is checked where the pair is well apart (|Im z| > 1e-3 |1 - z|): near the
+    # break-in point, where the pair coalesces, eigenvalues are only good to sqrt(eps).
+    pair = ctrl.target_poles[..., 0]
+    with np.errstate(invalid="ignore"):
+        apart = np.abs(pair.imag) > 1e-3 * np.abs(1.0 - pair)
+        on_target = np.abs(loop.damping_ratio - zeta) <= VERIFY_DAMPING_TOL
+        verified = loop.stable & (on_target | ~apart)
+    unreliable = (ctrl.status == "ok") & ~verified
+    if np.any(unreliable):
+        ctrl = replace(ctrl, status=np.where(unreliable, "numerically_unreliable", ctrl.status))
     num, den = open_loop(plant, ctrl)
     marg = margins(num, den, T)
     step = step_metrics(loop, T)

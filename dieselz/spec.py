@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import sys
 from dataclasses import dataclass, field, replace
 
@@ -107,10 +108,35 @@ _REQUIRED_SECTIONS = ("engine",)
 _CYLINDERS_MAX = 100
 
 
+_SHOW_CHARS = 200                   # a value quoted in a message is cut to this length
+
+
 def _fmt(value):
     if isinstance(value, bool):     # as written in the TOML file
         return "true" if value else "false"
-    return repr(value) if isinstance(value, str) else str(value)
+    try:
+        text = repr(value) if isinstance(value, str) else str(value)
+    except ValueError:              # an integer too long for str() (sys.get_int_max_str_digits)
+        return "an integer of more than 4300 digits"
+    return text if len(text) <= _SHOW_CHARS else text[: _SHOW_CHARS - 3] + "..."
+
+
+def _position(text: str, offset: int) -> str:
+    """'line L, column C' (from 1, like the TOML parser's) of a character offset in ``text``."""
+    line = text.count("\n", 0, offset) + 1
+    line_start = text.rfind("\n", 0, offset) + 1
+    return f"line {line}, column {offset - line_start + 1}"
+
+
+def _deep_nesting(text: str, limit: int = 100) -> str:
+    """' (at line L, column C)' where brackets first nest deeper than ``limit`` (strings and
+    comments are not told apart: this only places a message after the parser gave up)."""
+    depth = 0
+    for offset, char in enumerate(text):
+        depth += (char in "[{") - (char in "]}")
+        if depth > limit:
+            return f" (at {_position(text, offset)})"
+    return ""
 
 
 def _check_number(problems, key, value, lo=None, hi=None, lo_open=False, hi_open=False):
@@ -122,13 +148,13 @@ def _check_number(problems, key, value, lo=None, hi=None, lo_open=False, hi_open
     except OverflowError:           # an integer beyond the float range (TOML does not bound them)
         finite = False
     if not finite:
-        problems.append(f"{key}: must be finite (got {value})")
+        problems.append(f"{key}: must be finite (got {_fmt(value)})")
         return False
     if lo is not None and (value <= lo if lo_open else value < lo):
-        problems.append(f"{key}: must be {'>' if lo_open else '>='} {lo:g} (got {value})")
+        problems.append(f"{key}: must be {'>' if lo_open else '>='} {lo:g} (got {_fmt(value)})")
         return False
     if hi is not None and (value >= hi if hi_open else value > hi):
-        problems.append(f"{key}: must be {'<' if hi_open else '<='} {hi:g} (got {value})")
+        problems.append(f"{key}: must be {'<' if hi_open else '<='} {hi:g} (got {_fmt(value)})")
         return False
     return True
 
@@ -157,7 +183,7 @@ def _check(problems, key, kind, constraint, value):
     if op == "open":       # (lo, hi)
         return _check_number(problems, key, value, lo=constraint[1], hi=constraint[2], lo_open=True, hi_open=True)
     if op == "in" and value not in constraint[1]:
-        problems.append(f"{key}: must be one of {', '.join(map(str, constraint[1]))} (got {value})")
+        problems.append(f"{key}: must be one of {', '.join(map(str, constraint[1]))} (got {_fmt(value)})")
         return False
     return True
 
@@ -168,6 +194,13 @@ def parse_spec(text: str, source: str | None = None) -> Spec:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise SpecError([f"TOML syntax error: {exc}"], source) from None
+    except RecursionError:          # the parser recurses once per nested array or inline table
+        raise SpecError([f"TOML syntax error: arrays or inline tables nested too deeply{_deep_nesting(text)}"],
+                        source) from None
+    except ValueError:              # an integer literal beyond sys.get_int_max_str_digits()
+        long_int = re.search(r"[0-9][0-9_]{4300,}", text)
+        where = f" (at {_position(text, long_int.start())})" if long_int else ""
+        raise SpecError([f"TOML syntax error: an integer of more than 4300 digits{where}"], source) from None
     problems: list[str] = []
     values: dict[str, dict] = {}
     for section in data:
@@ -200,7 +233,7 @@ def parse_spec(text: str, source: str | None = None) -> Spec:
         values[section] = got
     eng = values["engine"]
     if "cylinders" in eng and eng["cylinders"] > _CYLINDERS_MAX:
-        problems.append(f"engine.cylinders: must be <= {_CYLINDERS_MAX} (got {eng['cylinders']})")
+        problems.append(f"engine.cylinders: must be <= {_CYLINDERS_MAX} (got {_fmt(eng['cylinders'])})")
     if "rack" in eng and "rack_max" in eng and eng["rack"] > eng["rack_max"]:
         problems.append(f"engine.rack_max: must be >= engine.rack = {eng['rack']} (got {eng['rack_max']})")
     if problems:
