@@ -174,6 +174,27 @@ def sylvester_matrix(a, b):
     return S, known
 
 
+def _solve_equilibrated(M, rhs):
+    """Solve the batched square systems M x = rhs; flag the singular ones (x NaN there).
+
+    The columns are equilibrated first (the a- and b-columns of (17) differ by the plant
+    gain, ~1e2 rpm per rack), so that only a genuine loss of rank, not the units, reads as
+    singular: smallest over largest singular value <= 1e-12.
+    """
+    size = M.shape[-1]
+    finite = np.all(np.isfinite(M), axis=(-2, -1)) & np.all(np.isfinite(rhs), axis=-1)
+    M_safe = np.where(finite[..., None, None], M, np.eye(size))
+    col = np.max(np.abs(M_safe), axis=-2)
+    zero_col = np.any(col == 0.0, axis=-1)
+    col = np.where(col == 0.0, 1.0, col)
+    M_eq = M_safe / col[..., None, :]
+    sv = np.linalg.svd(M_eq, compute_uv=False)
+    singular = ~finite | zero_col | (sv[..., -1] <= 1e-12 * sv[..., 0])
+    y = np.linalg.solve(np.where(singular[..., None, None], np.eye(size), M_eq),
+                        np.where(singular[..., None], 0.0, rhs)[..., None])[..., 0]
+    return np.where(singular[..., None], np.nan, y / col), singular
+
+
 def solve_diophantine(a, b, alpha):
     """Solve (17) for P(z), R(z) given D(z) = [1, alpha_{2n-2} .. alpha_0] (descending).
 
@@ -186,19 +207,7 @@ def solve_diophantine(a, b, alpha):
     S, known = sylvester_matrix(a, b)
     alpha_asc = np.asarray(alpha, dtype=float)[..., ::-1][..., : 2 * n - 1]
     rhs = alpha_asc - known
-    finite = np.all(np.isfinite(S), axis=(-2, -1)) & np.all(np.isfinite(rhs), axis=-1)
-    S_safe = np.where(finite[..., None, None], S, np.eye(2 * n - 1))
-    # Equilibrate the columns (the a- and b-columns differ by the plant gain, ~1e2 rpm per
-    # rack) so that only a genuine common root of A and B, not the units, reads as singular.
-    col = np.max(np.abs(S_safe), axis=-2)
-    zero_col = np.any(col == 0.0, axis=-1)
-    col = np.where(col == 0.0, 1.0, col)
-    S_eq = S_safe / col[..., None, :]
-    sv = np.linalg.svd(S_eq, compute_uv=False)
-    singular = ~finite | zero_col | (sv[..., -1] <= 1e-12 * sv[..., 0])
-    S_solve = np.where(singular[..., None, None], np.eye(2 * n - 1), S_eq)
-    y = np.linalg.solve(S_solve, np.where(singular[..., None], 0.0, rhs)[..., None])[..., 0]
-    x = np.where(singular[..., None], np.nan, y / col)
+    x, singular = _solve_equilibrated(S, rhs)
     p = np.concatenate([np.ones(x.shape[:-1] + (1,)), x[..., : n - 1][..., ::-1]], axis=-1)
     r = x[..., n - 1:][..., ::-1]
     return p, r, singular, S, rhs
@@ -238,17 +247,7 @@ def solve_diophantine_integral(a, b, chosen):
             M[..., k, size - 1] = c_asc[..., k]
         # right-hand side: z C(z) - z^{n-2} (z - 1) A(z)
         rhs[..., k] = (c_asc[..., k - 1] if k >= 1 else 0.0) - (ai_asc[..., k - (n - 2)] if 0 <= k - (n - 2) <= n + 1 else 0.0)
-    finite = np.all(np.isfinite(M), axis=(-2, -1)) & np.all(np.isfinite(rhs), axis=-1)
-    M_safe = np.where(finite[..., None, None], M, np.eye(size))
-    col = np.max(np.abs(M_safe), axis=-2)
-    zero_col = np.any(col == 0.0, axis=-1)
-    col = np.where(col == 0.0, 1.0, col)
-    M_eq = M_safe / col[..., None, :]
-    sv = np.linalg.svd(M_eq, compute_uv=False)
-    singular = ~finite | zero_col | (sv[..., -1] <= 1e-12 * sv[..., 0])
-    y = np.linalg.solve(np.where(singular[..., None, None], np.eye(size), M_eq),
-                        np.where(singular[..., None], 0.0, rhs)[..., None])[..., 0]
-    x = np.where(singular[..., None], np.nan, y / col)
+    x, singular = _solve_equilibrated(M, rhs)
     pbar = np.concatenate([np.ones(batch + (1,)), x[..., : n - 2][..., ::-1]], axis=-1)
     p = np.concatenate([pbar, np.zeros(batch + (1,))], axis=-1)
     p[..., 1:] -= pbar                                    # (z - 1) Pbar(z)
