@@ -309,3 +309,32 @@ def intersample_step(model, plant, loop, t_s):
     one = type(model)(**{f: np.ravel(getattr(model, f))[:1] for f in model.__dataclass_fields__})
     y = np.where(lag > 0, continuous_step(one, np.maximum(lag, 0.0)), 0.0)
     return y @ du
+
+
+def intersample_peak(model, plant, loop, step: StepMetrics, points_per_sample: int = 64):
+    """Peak of the continuous shaft speed between samples for the unit set-point step.
+
+    The governor sees the speed only at t = kT; the shaft can overshoot more in between.
+    Stated method: the exact intersample response (``intersample_step``) on a grid of
+    ``points_per_sample`` points per period up to twice the sampled settling time, the grid
+    maximum refined by a parabola through its neighbours. Batch of one; returns
+    (overshoot_pct, time_s) relative to the final value.
+    """
+    T = float(np.ravel(plant.period_s)[0])
+    final = float(np.ravel(step.final_value)[0])
+    horizon = max(2.0 * float(np.ravel(step.settling_time_s)[0]), 2.0 * float(np.ravel(step.peak_time_s)[0]), 4 * T)
+    if not (np.isfinite(horizon) and np.isfinite(final) and final != 0.0):
+        return np.nan, np.nan
+    n = int(np.ceil(horizon / T))
+    t = np.linspace(0.0, n * T, n * points_per_sample + 1)
+    x = intersample_step(model, plant, loop, t)
+    i = int(np.argmax(x))
+    t_peak, x_peak = t[i], x[i]
+    if 0 < i < t.size - 1:
+        y0, y1, y2 = x[i - 1], x[i], x[i + 1]
+        den = y0 - 2.0 * y1 + y2
+        if den < 0:
+            shift = 0.5 * (y0 - y2) / den
+            t_peak = t[i] + shift * (t[1] - t[0])
+            x_peak = y1 - 0.25 * (y0 - y2) * shift
+    return max(0.0, (x_peak / final - 1.0) * 100.0), t_peak

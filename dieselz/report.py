@@ -36,6 +36,8 @@ def design_report(d, files=()) -> dict:
     i = 0
     m, pl, c, lp, mg, st = d.model, d.plant, d.controller, d.loop, d.margins, d.step
     spec = d.spec
+    from .closedloop import intersample_peak
+    peak = intersample_peak(m, pl, lp, st) if str(np.ravel(c.status)[0]) == "ok" else (np.nan, np.nan)
     g = lambda field: np.ravel(field)[i]  # noqa: E731
     row = lambda field: np.asarray(field)[i]  # noqa: E731
     report = {
@@ -126,6 +128,8 @@ def design_report(d, files=()) -> dict:
             "steady_state_error": _num(g(st.steady_state_error)),
             "final_value": _num(g(st.final_value)),
             "samples_simulated": int(g(st.samples)),
+            "intersample_overshoot_pct": _num(peak[0]),
+            "intersample_peak_time_s": _num(peak[1]),
         },
         "files": [str(f) for f in files],
     }
@@ -279,6 +283,8 @@ def to_markdown(rep: dict) -> str:
         f"| rise time (first sample ≥ 10 % to first ≥ 90 %) | {_f(st['rise_time_s'], 4)} s |",
         f"| settling time (±2 %, for good) | {_f(st['settling_time_s'], 4)} s |",
         f"| peak time | {_f(st['peak_time_s'], 4)} s |",
+        f"| overshoot of the shaft speed between samples (continuous, (6) under the ZOH) | "
+        f"{_f(st['intersample_overshoot_pct'], 4)} % at {_f(st['intersample_peak_time_s'], 4)} s |",
         f"| steady-state error | {_f(st['steady_state_error'], 3)} |",
         "",
     ]

@@ -22,7 +22,7 @@ import matplotlib
 import matplotlib.ticker
 import numpy as np
 
-from ..closedloop import intersample_step, simulate_step
+from ..closedloop import intersample_peak, intersample_step, simulate_step
 from ..design import root_locus
 from ..engine import continuous_step
 from ..frequency import open_loop, open_loop_at_w, w_to_rad_s
@@ -125,11 +125,10 @@ def plot_step(d, path) -> Path:
                         arrowprops=dict(arrowstyle="->", color="0.2"),
                         bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="0.7"))
         # the shaft can overshoot more between samples than the governor sees at t = kT
-        i_peak = int(np.argmax(x_fine))
-        between = (x_fine[i_peak] / final - 1.0) * 100.0 if final else math.nan
+        between, t_between = intersample_peak(d.model, d.plant, d.loop, d.step)
         if math.isfinite(overshoot) and between > overshoot + 0.1:
-            ax.plot(t_fine[i_peak], x_fine[i_peak], "v", color=_SPEED, ms=7, zorder=4,
-                    label=f"peak of x(t) between samples: {between:.2f} % at {_fmt_time(t_fine[i_peak], T)}")
+            ax.plot(t_between, final * (1.0 + between / 100.0), "v", color=_SPEED, ms=7, zorder=4,
+                    label=f"peak of x(t) between samples: {between:.2f} % at {_fmt_time(t_between, T)}")
         if math.isfinite(t_settle):
             for a in (ax, ax_u):
                 a.axvline(t_settle, color="0.35", lw=1.0, ls=":")
