@@ -11,7 +11,7 @@ from math import factorial
 
 import numpy as np
 
-__all__ = ["exp_dd1", "exp_dd", "exp_dd2"]
+__all__ = ["exp_dd1", "exp_dd", "exp_dd2", "polymul"]
 
 
 def exp_dd1(a):
@@ -67,3 +67,11 @@ def exp_dd2(a, b):
     safe_a = np.where(use_series, -1.0, a)
     direct = (exp_dd(a, b) - exp_dd1(b)) / safe_a
     return np.where(use_series, total, direct)
+
+
+def polymul(x, y):
+    """Product of batched polynomials: the convolution of the last axes (either power order)."""
+    out = np.zeros(np.broadcast_shapes(x.shape[:-1], y.shape[:-1]) + (x.shape[-1] + y.shape[-1] - 1,))
+    for i in range(x.shape[-1]):
+        out[..., i:i + y.shape[-1]] += x[..., i:i + 1] * y
+    return out

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._numerics import polymul
 from .design import Controller, damping_of
 from .sampling import SampledPlant
 
@@ -70,14 +71,6 @@ def _companion(coeffs):
     return m
 
 
-def _polymul(x, y):
-    """Product of batched polynomial coefficient arrays (descending powers)."""
-    out = np.zeros(x.shape[:-1] + (x.shape[-1] + y.shape[-1] - 1,))
-    for i in range(x.shape[-1]):
-        out[..., i:i + y.shape[-1]] += x[..., i:i + 1] * y
-    return out
-
-
 def close_loop(plant: SampledPlant, ctrl: Controller) -> ClosedLoop:
     """Build (22)-(25) for every point of the batch."""
     a, b = plant.a, plant.b
@@ -111,8 +104,8 @@ def close_loop(plant: SampledPlant, ctrl: Controller) -> ClosedLoop:
     c_s = np.concatenate([np.zeros(batch + (m,)), c], axis=-1)
     d_s = np.zeros(batch)
     # (25) as polynomials: num = R B, den = P A + R B (monic, degree 2n-1), cf. (15), (38).
-    rb = _polymul(r, b)
-    den = _polymul(p, a)
+    rb = polymul(r, b)
+    den = polymul(p, a)
     den[..., 1:] += rb
     num = rb
     finite = np.all(np.isfinite(a_s), axis=(-2, -1))
@@ -276,11 +269,11 @@ def simulate_step(loop: ClosedLoop, n_samples: int):
 
     Used by the plots; the recursion is (24) itself, and u(k) = c_c q_c + d_c (w - x).
     """
-    a_s, b_s, c_s = (np.asarray(v).reshape(-1, *np.shape(v)[-2:]) [0] if np.ndim(v) > 2 else np.asarray(v).reshape(-1, np.shape(v)[-1])[0]
-                     for v in (loop.a_s, loop.b_s, loop.c_s))
-    m = np.shape(loop.c_c)[-1]
-    c_c = np.asarray(loop.c_c).reshape(-1, m)[0]
-    d_c = float(np.asarray(loop.d_c).reshape(-1)[0])
+    a_s, b_s, c_s = loop.a_s.reshape(-1, *loop.a_s.shape[-2:])[0], loop.b_s.reshape(-1, loop.b_s.shape[-1])[0], \
+        loop.c_s.reshape(-1, loop.c_s.shape[-1])[0]
+    m = loop.c_c.shape[-1]
+    c_c = loop.c_c.reshape(-1, m)[0]
+    d_c = float(np.ravel(loop.d_c)[0])
     q = np.zeros(a_s.shape[0])
     x = np.empty(n_samples)
     u = np.empty(n_samples)

@@ -283,9 +283,7 @@ def design_controller(plant: SampledPlant, damping_ratio) -> Controller:
     r = np.stack([gain, -gain * z_slow], axis=-1)
     # (32): the three closed-loop poles, and (17)'s matrix and right-hand side at them.
     target = np.concatenate([pair, z_slow[..., None] + 0j], axis=-1)
-    S, known = sylvester_matrix(plant.a, b)
-    rhs = poly_from_roots(target)[..., ::-1][..., :3] - known
-    _, _, singular, _, _ = solve_diophantine(plant.a, b, poly_from_roots(target))
+    _, _, singular, S, rhs = solve_diophantine(plant.a, b, poly_from_roots(target))
     status = np.full(b1.shape, "ok", dtype="<U24")
     status = np.where(singular | singular_int, "sylvester_singular", status)
     status = np.where(~reachable, "damping_unreachable", status)

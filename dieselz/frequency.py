@@ -12,6 +12,8 @@ from math import comb
 
 import numpy as np
 
+from ._numerics import polymul
+
 __all__ = ["Margins", "open_loop", "open_loop_at_w", "margins", "w_to_rad_s"]
 
 
@@ -35,9 +37,8 @@ class Margins:
 
 def open_loop(plant, ctrl):
     """Numerator R B and denominator P A of Gc(z) G(z) (26), descending powers, equal length."""
-    from .closedloop import _polymul
-    num = _polymul(ctrl.r, plant.b)
-    den = _polymul(ctrl.p, plant.a)
+    num = polymul(ctrl.r, plant.b)
+    den = polymul(ctrl.p, plant.a)
     pad = den.shape[-1] - num.shape[-1]
     num = np.concatenate([np.zeros(num.shape[:-1] + (pad,)), num], axis=-1)
     return num, den
@@ -81,13 +82,6 @@ def _split_jw(gamma):
     return re, im
 
 
-def _mul_asc(x, y):
-    out = np.zeros(x.shape[:-1] + (x.shape[-1] + y.shape[-1] - 1,))
-    for i in range(x.shape[-1]):
-        out[..., i:i + y.shape[-1]] += x[..., i:i + 1] * y
-    return out
-
-
 def _positive_real_roots(asc):
     """Positive real roots of batched polynomials (ascending coefficients), NaN-padded, polished."""
     asc = np.asarray(asc, dtype=float)
@@ -128,10 +122,10 @@ def margins(num, den, period_s) -> Margins:
     nr, ni = _split_jw(_w_plane(num))
     dr, di = _split_jw(_w_plane(den))
     # Im(N conj D) = NI DR - NR DI is odd in w: divide by w, keep even powers -> poly in v.
-    q = _mul_asc(ni, dr) - _mul_asc(nr, di)
+    q = polymul(ni, dr) - polymul(nr, di)
     phase_v = _positive_real_roots(q[..., 1::2])
     # |N|^2 - |D|^2 is even in w -> poly in v.
-    g = _mul_asc(nr, nr) + _mul_asc(ni, ni) - _mul_asc(dr, dr) - _mul_asc(di, di)
+    g = polymul(nr, nr) + polymul(ni, ni) - polymul(dr, dr) - polymul(di, di)
     gain_v = _positive_real_roots(g[..., 0::2])
     with np.errstate(invalid="ignore", divide="ignore"):
         w_pc = np.sqrt(phase_v)

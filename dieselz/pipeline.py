@@ -42,6 +42,15 @@ class Design:
         the report needs them and a sweep does not."""
         return open_loop_step_metrics(self.model)
 
+    @cached_property
+    def intersample_peak(self):
+        """(overshoot_pct, time_s) of the shaft speed between samples, batch of one
+        (closedloop.intersample_peak); NaN where there is no design. Computed on first use."""
+        from .closedloop import intersample_peak
+        if str(np.ravel(self.status)[0]) != "ok":
+            return np.nan, np.nan
+        return intersample_peak(self.model, self.plant, self.loop, self.step)
+
     @property
     def open_loop_rise_time_s(self) -> np.ndarray:
         """10 % to 90 % rise time of Gp(s)'s unit rack step, s."""

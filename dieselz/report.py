@@ -36,8 +36,7 @@ def design_report(d, files=()) -> dict:
     i = 0
     m, pl, c, lp, mg, st = d.model, d.plant, d.controller, d.loop, d.margins, d.step
     spec = d.spec
-    from .closedloop import intersample_peak
-    peak = intersample_peak(m, pl, lp, st) if str(np.ravel(c.status)[0]) == "ok" else (np.nan, np.nan)
+    peak = d.intersample_peak
     g = lambda field: np.ravel(field)[i]  # noqa: E731
     row = lambda field: np.asarray(field)[i]  # noqa: E731
     report = {

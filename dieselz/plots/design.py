@@ -22,7 +22,7 @@ import matplotlib
 import matplotlib.ticker
 import numpy as np
 
-from ..closedloop import intersample_peak, intersample_step, simulate_step
+from ..closedloop import intersample_step, simulate_step
 from ..design import root_locus
 from ..engine import continuous_step
 from ..frequency import open_loop, open_loop_at_w, w_to_rad_s
@@ -125,7 +125,7 @@ def plot_step(d, path) -> Path:
                         arrowprops=dict(arrowstyle="->", color="0.2"),
                         bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="0.7"))
         # the shaft can overshoot more between samples than the governor sees at t = kT
-        between, t_between = intersample_peak(d.model, d.plant, d.loop, d.step)
+        between, t_between = d.intersample_peak
         if math.isfinite(overshoot) and between > overshoot + 0.1:
             ax.plot(t_between, final * (1.0 + between / 100.0), "v", color=_SPEED, ms=7, zorder=4,
                     label=f"peak of x(t) between samples: {between:.2f} % at {_fmt_time(t_between, T)}")
