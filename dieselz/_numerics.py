@@ -11,7 +11,7 @@ from math import factorial
 
 import numpy as np
 
-__all__ = ["exp_dd1", "exp_dd", "exp_dd2", "polymul"]
+__all__ = ["exp_dd1", "exp_dd", "exp_dd2", "exp_phi2", "exp_dd3", "polymul"]
 
 
 def exp_dd1(a):
@@ -75,3 +75,49 @@ def polymul(x, y):
     for i in range(x.shape[-1]):
         out[..., i:i + y.shape[-1]] += x[..., i:i + 1] * y
     return out
+
+
+_INV_FACT3 = np.array([1.0 / factorial(k + 3) for k in range(_SERIES_TERMS)])
+_INV_FACT2 = np.array([1.0 / factorial(k + 2) for k in range(_SERIES_TERMS)])
+
+
+def exp_phi2(a):
+    """phi_2(a) = E[0, 0, a] = (e^a - 1 - a)/a^2 (1/2 at a = 0).
+
+    |a| < 1: its series (24 terms, below 1e-20 relative); otherwise (E[0, a] - 1)/a, which
+    then loses at most a small factor.
+    """
+    a = np.asarray(a, dtype=float)
+    small = np.abs(a) < 1.0
+    sa = np.where(small, a, 0.0)
+    total = np.zeros_like(sa)
+    for k in range(_SERIES_TERMS - 1, -1, -1):         # Horner: sum a^k/(k+2)!
+        total = total * sa + _INV_FACT2[k]
+    safe = np.where(small, 1.0, a)
+    return np.where(small, total, (exp_dd1(safe) - 1.0) / safe)
+
+
+def exp_dd3(a, b):
+    """Third divided difference E[0, 0, a, b] of exp (= the divided difference of phi_2), any real a, b.
+
+    Both |a|, |b| < 1: the series sum_k h_k(a, b)/(k+3)!, h_k the complete homogeneous
+    polynomial; otherwise, with |a| >= |b| (the arguments are swapped where needed, as the
+    divided difference is symmetric), (E[0, a, b] - E[0, 0, b]) / a.
+    """
+    a, b = np.broadcast_arrays(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
+    swap = np.abs(b) > np.abs(a)
+    a, b = np.where(swap, b, a), np.where(swap, a, b)
+    use_series = np.abs(a) < 1.0
+    sa = np.where(use_series, a, 0.0)
+    sb = np.where(use_series, b, 0.0)
+    h = np.ones_like(sa)
+    bk = np.ones_like(sb)
+    total = _INV_FACT3[0] * h
+    for k in range(1, _SERIES_TERMS):
+        bk = bk * sb
+        h = sa * h + bk
+        total = total + _INV_FACT3[k] * h
+    safe_a = np.where(use_series, -1.0, a)
+    lo, hi = np.minimum(safe_a, b), np.maximum(safe_a, b)
+    direct = (exp_dd2(lo, hi) - exp_phi2(b)) / safe_a
+    return np.where(use_series, total, direct)
