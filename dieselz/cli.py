@@ -85,6 +85,18 @@ def debug_option(f):
                         help="Show the traceback of an internal error.")(f)
 
 
+def loop_overrides(f):
+    """``--measurement`` and ``--computation-delay``, which override the spec's [governor] table."""
+    f = click.option("--computation-delay", "computation_delay", type=int, default=None, metavar="N",
+                     help="Whole firings between a measurement and the injection that uses it: "
+                          "0 (the paper), 1 or 2 (overrides governor.computation_delay).")(f)
+    f = click.option("--measurement", type=click.Choice(["instant", "mean"]), default=None,
+                     help="The governor's speed measurement: 'instant', the shaft speed at the firing "
+                          "(the paper), or 'mean', the mean speed over the last firing interval "
+                          "(overrides governor.speed_measurement).")(f)
+    return f
+
+
 def spec_overrides(f):
     """``--period`` and ``--damping``, which override the spec's [design] table."""
     f = click.option("--damping", type=float, default=None, metavar="ZETA",
@@ -127,27 +139,34 @@ def _make_dir(path: str) -> None:
 @main.command()
 @click.argument("spec_file", metavar="FILE", type=click.Path(dir_okay=True))
 @spec_overrides
+@loop_overrides
 @click.option("--out", "out", type=click.Path(file_okay=False), default=None, metavar="DIR",
               help="Output directory (default: out/<file stem>/).")
 @click.option("--json", "as_json", is_flag=True, help="Print the JSON report on stdout, and nothing else.")
 @click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
 @debug_option
-def design(spec_file, period, damping, out, as_json, no_plots):
+def design(spec_file, period, damping, measurement, computation_delay, out, as_json, no_plots):
     """Design the digital PI governor of the engine in FILE.
 
     Linearises the engine (1)-(6), samples it with a zero-order hold at the firing
-    interval (or --period) (7)-(12), puts the controller's zero on the slow plant pole and
-    sets the gain where the root locus meets the target damping ratio, solves the
-    Diophantine equation (15)-(17), and reports the closed loop, its w-plane margins and its
-    step response. Writes report.md, report.json and (unless --no-plots) step.png, bode.png,
-    rootlocus.png and openloop.png into DIR. Prints a summary, or with --json the JSON report.
+    interval (or --period) (7)-(12), together with the loop a real governor sees: the
+    injection delay (model.injection_delay_deg), the speed measurement (--measurement) and
+    the computation delay (--computation-delay), exactly. Puts the controller's zero on the
+    slow plant pole and sets the gain where the dominant closed-loop pair meets the target
+    damping ratio, solves the Diophantine equation (15)-(17), and reports the closed loop,
+    its w-plane margins, the sensitivity peak Ms and its step response; on a loop that is
+    not the paper's ideal one, also the paper's design evaluated on it. Writes report.md,
+    report.json and (unless --no-plots) step.png, bode.png, rootlocus.png and openloop.png
+    into DIR. Prints a summary, or with --json the JSON report.
     """
     from .files import write_text
     from .pipeline import design as run_design
     from .report import design_report, summary, to_json, to_markdown
     from .spec import load_spec
 
-    spec = load_spec(spec_file).with_overrides(period_s=period, damping_ratio=damping)
+    spec = load_spec(spec_file).with_overrides(period_s=period, damping_ratio=damping,
+                                               speed_measurement=measurement,
+                                               computation_delay=computation_delay)
     result = run_design(spec)
     out_dir = _out_dir(spec_file, out)
     _make_dir(out_dir)

@@ -19,10 +19,13 @@ __all__ = ["ClosedLoop", "StepMetrics", "close_loop", "step_metrics", "simulate_
 class ClosedLoop:
     """The closed loop, batch-shaped.
 
-    Plant (22): ``phi``, ``h``, ``c`` (d = 0: G(z) is strictly proper, b0 = 0 in (12)).
+    Plant (22): ``phi``, ``h``, ``c`` (d = 0: G(z) is strictly proper, b0 = 0 in (12)); ``c``
+    gives the governor's measurement y(k), ``c_speed`` the shaft speed x(k) at the firings
+    (the same row for the paper's instant measurement).
     Controller (23), observable canonical form as in (35): ``a_c``, ``b_c``, ``c_c``, ``d_c``.
-    Combined (24), state q_s = [q_c, q]: ``a_s``, ``b_s``, ``c_s``, ``d_s``.
-    ``num``/``den``: X(z)/W(z) = R B / (P A + R B), descending powers, den monic (25), (38).
+    Combined (24), state q_s = [q_c, q]: ``a_s``, ``b_s``, ``c_s`` (the shaft speed), ``d_s``.
+    ``num``/``den``: X(z)/W(z) = R B_x / (P A + R B), descending powers, den monic (25), (38),
+    B_x the speed numerator (B for the instant measurement).
     """
 
     phi: np.ndarray
@@ -41,6 +44,7 @@ class ClosedLoop:
     poles: np.ndarray
     damping_ratio: np.ndarray
     stable: np.ndarray
+    c_speed: np.ndarray = None
 
 
 @dataclass(frozen=True)
@@ -74,14 +78,16 @@ def _companion(coeffs):
 def close_loop(plant: SampledPlant, ctrl: Controller) -> ClosedLoop:
     """Build (22)-(25) for every point of the batch."""
     a, b = plant.a, plant.b
+    b_x = b if plant.b_speed is None else plant.b_speed
     n = b.shape[-1]
     batch = b.shape[:-1]
     phi = _companion(a)
     h = np.zeros(batch + (n,))
     h[..., -1] = 1.0
-    c = b[..., ::-1].copy()                      # [b_n .. b1]
+    c = b[..., ::-1].copy()                      # [b_n .. b1]: the measurement
+    c_x = b_x[..., ::-1].copy()                  # the shaft speed at the firings
     p, r = ctrl.p, ctrl.r
-    m = n - 1
+    m = p.shape[-1] - 1
     d_c = r[..., 0]
     # Gc = r0 + (R - r0 P)/P; observable canonical form of the strictly proper part.
     rem = r[..., 1:] - r[..., :1] * p[..., 1:]   # [n1 .. nm]
@@ -101,13 +107,13 @@ def close_loop(plant: SampledPlant, ctrl: Controller) -> ClosedLoop:
     a_s[..., m:, :m] = h[..., :, None] * c_c[..., None, :]
     a_s[..., m:, m:] = phi - d_c[..., None, None] * h[..., :, None] * c[..., None, :]
     b_s = np.concatenate([b_c, h * d_c[..., None]], axis=-1)
-    c_s = np.concatenate([np.zeros(batch + (m,)), c], axis=-1)
+    c_s = np.concatenate([np.zeros(batch + (m,)), c_x], axis=-1)
     d_s = np.zeros(batch)
-    # (25) as polynomials: num = R B, den = P A + R B (monic, degree 2n-1), cf. (15), (38).
+    # (25) as polynomials: num = R B_x, den = P A + R B (monic, degree n+m), cf. (15), (38).
     rb = polymul(r, b)
     den = polymul(p, a)
     den[..., 1:] += rb
-    num = rb
+    num = rb if b_x is b else polymul(r, b_x)
     finite = np.all(np.isfinite(a_s), axis=(-2, -1))
     poles = np.full(batch + (size,), np.nan + 0j)
     if np.any(finite):
@@ -125,7 +131,7 @@ def close_loop(plant: SampledPlant, ctrl: Controller) -> ClosedLoop:
     stable = finite & np.all(np.abs(np.nan_to_num(poles, nan=2.0)) < 1.0, axis=-1)
     return ClosedLoop(phi=phi, h=h, c=c, a_c=a_c, b_c=b_c, c_c=c_c, d_c=d_c,
                       a_s=a_s, b_s=b_s, c_s=c_s, d_s=d_s, num=num, den=den,
-                      poles=poles, damping_ratio=zeta, stable=stable)
+                      poles=poles, damping_ratio=zeta, stable=stable, c_speed=c_x)
 
 
 _BLOCK = 32           # samples per vectorised block of the step simulation (a power of two)
@@ -267,19 +273,21 @@ def step_metrics(loop: ClosedLoop, period_s, band: float = 0.02) -> StepMetrics:
 def simulate_step(loop: ClosedLoop, n_samples: int):
     """The unit set-point step of one closed loop (batch of one): (x(k), u(k)), k = 0 .. n-1.
 
-    Used by the plots; the recursion is (24) itself, and u(k) = c_c q_c + d_c (w - x).
+    Used by the plots; the recursion is (24) itself, x(k) the shaft speed at the firings, and
+    u(k) = c_c q_c + d_c (w - y(k)), y(k) the governor's measurement.
     """
     a_s, b_s, c_s = loop.a_s.reshape(-1, *loop.a_s.shape[-2:])[0], loop.b_s.reshape(-1, loop.b_s.shape[-1])[0], \
         loop.c_s.reshape(-1, loop.c_s.shape[-1])[0]
     m = loop.c_c.shape[-1]
     c_c = loop.c_c.reshape(-1, m)[0]
     d_c = float(np.ravel(loop.d_c)[0])
+    c_y = loop.c.reshape(-1, loop.c.shape[-1])[0]
     q = np.zeros(a_s.shape[0])
     x = np.empty(n_samples)
     u = np.empty(n_samples)
     for k in range(n_samples):
         x[k] = c_s @ q
-        u[k] = c_c @ q[:m] + d_c * (1.0 - x[k])
+        u[k] = c_c @ q[:m] + d_c * (1.0 - c_y @ q[m:])
         q = a_s @ q + b_s
     return x, u
 
@@ -287,21 +295,43 @@ def simulate_step(loop: ClosedLoop, n_samples: int):
 def intersample_step(model, plant, loop, t_s):
     """Continuous shaft speed (rpm) of the closed-loop unit set-point step at times ``t_s``.
 
-    The plant Gp(s) (6) driven by the held rack u(k) (the ZOH of (7)): by superposition,
-    x(t) = sum_k (u(k) - u(k-1)) y(t - kT), y the continuous unit-step response of Gp(s).
-    Batch of one; ``t_s`` a 1-D array. At t = kT it equals the sampled x(k).
+    The plant Gp(s) (6) is driven by the governor's rack u(k), taken by the pump d firings
+    later and in force from kT + dT + tau on (the computation and injection delays; tau = 0,
+    d = 0 in the paper). Between those switching instants s_k the input is constant, so
+    x(s_k + sigma T) = C [e^{A sigma} X_k + Psi(sigma) B u_k] with X_{k+1} = Phi X_k + Psi(1) B u_k,
+    in the dimensionless realisation of ``dieselz.sampling.discretise`` (A = [[b, 1], [0, a]]):
+    memory and time linear in the number of samples and of query times. Batch of one; ``t_s``
+    a 1-D array. At t = kT it equals the sampled x(k).
     """
-    from .engine import continuous_step
+    from ._numerics import exp_dd, exp_dd1, exp_dd2
     t = np.asarray(t_s, dtype=float)
     T = float(np.ravel(plant.period_s)[0])
-    n = int(np.ceil(t.max() / T)) + 1 if t.size else 1
+    d = int(np.ravel(plant.computation_delay)[0]) if plant.computation_delay is not None else 0
+    tau = 0.0
+    if plant.delay_samples is not None:
+        tau = (float(np.ravel(plant.delay_samples)[0]) + float(np.ravel(plant.delay_fraction)[0])) * T
+    start = (d * T + tau) / T                    # the first switching instant, in periods
+    n = int(np.ceil(t.max() / T - start)) + 2 if t.size else 1
+    n = max(n, 1)
     _, u = simulate_step(loop, n)
-    du = np.diff(np.concatenate([[0.0], u]))
-    k = np.arange(n)
-    lag = t[:, None] - k[None, :] * T
-    one = type(model)(**{f: np.ravel(getattr(model, f))[:1] for f in model.__dataclass_fields__})
-    y = np.where(lag > 0, continuous_step(one, np.maximum(lag, 0.0)), 0.0)
-    return y @ du
+    ks = float(np.ravel(model.gain_rpm_per_rack)[0])
+    t1, t2 = float(np.ravel(model.t1_s)[0]), float(np.ravel(model.t2_s)[0])
+    x_fast, x_slow = T / min(t1, t2), T / max(t1, t2)
+    a_, b_ = -x_fast, -x_slow
+    scale = ks * x_fast * x_slow
+    e_a, e_b, e_ab = np.exp(a_), np.exp(b_), float(exp_dd(a_, b_))
+    g0, g1 = float(exp_dd2(a_, b_)), float(exp_dd1(a_))
+    states = np.zeros((n, 2))
+    s0 = s1 = 0.0
+    for k in range(n):                           # X_{k+1} = Phi X_k + Psi(1) B u_k
+        states[k] = s0, s1
+        s0, s1 = e_b * s0 + e_ab * s1 + g0 * u[k], e_a * s1 + g1 * u[k]
+    pos = t / T - start
+    k = np.clip(np.floor(pos), 0, n - 1).astype(np.int64)
+    sigma = np.where(pos >= 0.0, pos - k, 0.0)
+    x = scale * (np.exp(sigma * b_) * states[k, 0] + sigma * exp_dd(sigma * a_, sigma * b_) * states[k, 1]
+                 + sigma * sigma * exp_dd2(sigma * a_, sigma * b_) * u[k])
+    return np.where(pos >= 0.0, x, 0.0)
 
 
 def intersample_peak(model, plant, loop, step: StepMetrics, points_per_sample: int = 64):

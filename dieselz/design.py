@@ -2,9 +2,12 @@
 
 The controller (30) Gc(z) = Kc (z - z_slow)/(z - 1): an integrator for zero steady-state
 error (18)-(21) and a zero that cancels the slow plant pole. The gain Kc is where the
-root locus of Kc b1 (z + b2/b1)/((z - 1)(z - z_fast)) first meets the constant-damping
-contour (Jury's contour, as in Fig. 5). The closed-loop poles so chosen are then put
-through the Diophantine / Sylvester equation (15)-(17), which returns R(z) and P(z).
+dominant pair of the root locus of Kc B(z)/((z - 1) A(z)/(z - z_slow)) first meets the
+constant-damping contour (Jury's contour, as in Fig. 5) as the gain rises. For the paper's
+second-order plant the locus is a circle and the crossing has a closed form
+(``damping_gain``); for a plant of any order (delays, the mean-speed measurement) the
+crossing is found along the contour (``contour_gain``). The closed-loop poles so chosen are
+then put through the Diophantine / Sylvester equation (15)-(17), which returns R(z) and P(z).
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from .sampling import SampledPlant
 __all__ = [
     "Controller", "REASONS", "damping_gain", "sylvester_matrix", "solve_diophantine",
     "solve_diophantine_integral",
-    "poly_from_roots", "design_controller", "damping_of",
+    "poly_from_roots", "design_controller", "damping_of", "contour_gain", "polyval", "poly_roots",
 ]
 
 # Why a point has no design. The sweep prints these in its status column.
@@ -131,6 +134,136 @@ def damping_gain(b1, b2, pole, damping_ratio):
     gain = np.where(reachable, gain, np.nan)
     z = np.where(reachable, z, np.nan)
     return gain, z, reachable
+
+
+def polyval(coeffs, z):
+    """Batched Horner: ``coeffs`` (..., m+1) descending, ``z`` (..., k) -> (..., k)."""
+    acc = np.zeros(np.broadcast_shapes(coeffs.shape[:-1] + (1,), np.shape(z)), dtype=np.result_type(coeffs, z))
+    for i in range(coeffs.shape[-1]):
+        acc = acc * z + coeffs[..., i, None]
+    return acc
+
+
+def poly_roots(coeffs) -> np.ndarray:
+    """Roots of batched monic polynomials (..., m+1), descending: (..., m) complex, by the
+    companion matrix's eigenvalues (closed forms for m <= 2)."""
+    coeffs = np.asarray(coeffs, dtype=float)
+    m = coeffs.shape[-1] - 1
+    if m == 0:
+        return np.zeros(coeffs.shape[:-1] + (0,), complex)
+    if m == 1:
+        return (-coeffs[..., 1:2]).astype(complex)
+    if m == 2:
+        p, q = coeffs[..., 1], coeffs[..., 2]
+        disc = np.sqrt((0.25 * p * p - q).astype(complex))
+        # the larger root without cancellation, the other from the product q
+        big = -0.5 * p + np.where(p <= 0, 1.0, -1.0) * disc
+        with np.errstate(invalid="ignore", divide="ignore"):
+            small = np.where(big != 0, q / big, 0.0)
+        return np.stack([big, small], axis=-1)
+    comp = np.zeros(coeffs.shape[:-1] + (m, m))
+    comp[..., 0, :] = -coeffs[..., 1:]
+    idx = np.arange(m - 1)
+    comp[..., idx + 1, idx] = 1.0
+    finite = np.all(np.isfinite(comp), axis=(-2, -1))
+    roots = np.linalg.eigvals(np.where(finite[..., None, None], comp, 0.0))
+    return np.where(finite[..., None], roots, np.nan)
+
+
+_CONTOUR_POINTS = 96     # log-spaced points along the contour that bracket its crossings
+_CONTOUR_SPAN = 1e-4     # from this fraction of min(pi, T/T_fast) up to pi
+_CANDIDATES = 6          # crossings kept per point (the dominant one is among the first)
+
+
+def contour_gain(q, b, zeta, theta_lo):
+    """Gain K > 0 where the slowest closed-loop mode of Q(z) + K B(z) is a complex pair on
+    the constant-damping contour z = exp((-kappa + j) theta), kappa = zeta/sqrt(1 - zeta^2).
+
+    ``q`` (batch, n+1) is monic (the integrator times the uncancelled plant poles), ``b``
+    (batch, n) the plant numerator. A pair on the contour at theta needs
+    F(theta) = Im(Q(z) conj(B(z))) = 0 with K = -Re(Q conj B)/|B|^2 > 0: its sign changes
+    are bracketed on ``_CONTOUR_POINTS`` points log-spaced from ``theta_lo`` to pi, each root
+    refined to full precision by Newton's method kept inside its bracket, and the smallest
+    K whose pair is the slowest mode (every other root of Q + K B inside |z|) is the answer.
+    A faster pair that crosses the contour first (a pair near the origin, from the delays)
+    is so passed over. Returns (K, z, others, reachable): ``others`` the remaining n-2
+    closed-loop roots; NaN where no gain reaches the damping.
+    """
+    q = np.asarray(q, dtype=float)
+    b = np.asarray(b, dtype=float)
+    n = q.shape[-1] - 1
+    batch = q.shape[:-1]
+    zeta = np.broadcast_to(np.asarray(zeta, dtype=float), batch)
+    kappa = (zeta / np.sqrt(1.0 - zeta * zeta))[..., None]
+    dq = q[..., :-1] * np.arange(n, 0, -1)
+    db = b[..., :-1] * np.arange(n - 1, 0, -1)
+    slope = -kappa + 1j
+
+    def f(theta, derivative=True):
+        z = np.exp(slope * theta)
+        qz, bz = polyval(q, z), polyval(b, z)
+        h = qz * np.conj(bz)
+        if not derivative:
+            return h, None, z, bz
+        zt = slope * z
+        dh = polyval(dq, z) * zt * np.conj(bz) + qz * np.conj(polyval(db, z) * zt)
+        return h, dh.imag, z, bz
+
+    hi_end = np.pi * (1.0 - 1e-9)          # z real at theta = pi: F vanishes there trivially
+    lo_end = np.minimum(np.maximum(theta_lo, 1e-300), 0.5 * hi_end)
+    s = np.linspace(0.0, 1.0, _CONTOUR_POINTS)
+    with np.errstate(all="ignore"):
+        grid = lo_end[..., None] * (hi_end / lo_end[..., None]) ** s
+        values = f(grid, derivative=False)[0].imag
+        positive = values > 0.0
+        change = (positive[..., :-1] != positive[..., 1:]) & np.isfinite(values[..., :-1]) \
+            & np.isfinite(values[..., 1:])
+        k_keep = min(_CANDIDATES, change.shape[-1])
+        pick = np.argsort(~change, axis=-1, kind="stable")[..., :k_keep]
+        valid = np.take_along_axis(change, pick, axis=-1)
+        lo = np.take_along_axis(grid, pick, axis=-1)
+        hi = np.take_along_axis(grid, pick + 1, axis=-1)
+        lo_positive = np.take_along_axis(positive, pick, axis=-1)
+        theta = 0.5 * (lo + hi)
+        eps = np.finfo(float).eps
+        done = ~valid
+        for _ in range(100):
+            h, dh, _, _ = f(theta)
+            value = h.imag
+            same = (value > 0.0) == lo_positive
+            lo = np.where(same, theta, lo)
+            hi = np.where(same, hi, theta)
+            step = theta - value / dh
+            inside = np.isfinite(step) & (step > lo) & (step < hi)
+            new = np.where(inside, step, 0.5 * (lo + hi))
+            done = done | (np.abs(new - theta) <= 4.0 * eps * theta) | (hi - lo <= 4.0 * eps * hi)
+            theta = np.where(done, theta, new)
+            if np.all(done):
+                break
+        h, _, z, bz = f(theta, derivative=False)
+        gain = -h.real / (bz.real ** 2 + bz.imag ** 2)
+        # The closed loop at each candidate, the pair divided out: Q + K B = (z^2 - 2 Re z z + |z|^2) R(z).
+        c = q[..., None, :] + gain[..., None] * np.concatenate(
+            [np.zeros(batch + (1,)), b], axis=-1)[..., None, :]
+        s1, s0 = -2.0 * z.real, np.abs(z) ** 2
+        rest = np.zeros(c.shape[:-1] + (n - 1,))
+        rest[..., 0] = c[..., 0]
+        if n > 2:
+            rest[..., 1] = c[..., 1] - s1 * rest[..., 0]
+        for i in range(2, n - 1):
+            rest[..., i] = c[..., i] - s1 * rest[..., i - 1] - s0 * rest[..., i - 2]
+        others = poly_roots(rest)
+        slowest_other = np.max(np.abs(others), axis=-1, initial=0.0)
+        ok = valid & np.isfinite(gain) & (gain > 0.0) & (slowest_other < np.abs(z))
+        k_ok = np.where(ok, gain, np.inf)
+        best = np.argmin(k_ok, axis=-1)
+        reachable = np.any(ok, axis=-1)
+        gain = np.take_along_axis(gain, best[..., None], axis=-1)[..., 0]
+        z = np.take_along_axis(z, best[..., None], axis=-1)[..., 0]
+        others = np.take_along_axis(others, best[..., None, None], axis=-2)[..., 0, :]
+    nan = np.nan
+    return (np.where(reachable, gain, nan), np.where(reachable, z, nan),
+            np.where(reachable[..., None], others, nan), reachable)
 
 
 def poly_from_roots(roots) -> np.ndarray:
@@ -256,35 +389,57 @@ def solve_diophantine_integral(a, b, chosen):
 
 
 def design_controller(plant: SampledPlant, damping_ratio) -> Controller:
-    """Design the PI governor of (30)-(34) for every point of the batch.
+    """Design the PI governor of (30)-(34) for every point of the batch (plants of one order n).
 
-    The dominant pair comes from the root locus of the cancelled loop at the target damping;
-    the Diophantine equation is then solved as the paper solves (33): the integrator
-    p1 = -1 imposed, r0, r1 and the third pole z3 unknown, z3 returning the slow plant pole.
-    The Sylvester matrix of (17) at the resulting poles is kept for the report, and its
-    singularity (a plant zero on a plant pole) refuses the point.
+    The dominant pair comes from the root locus of the cancelled loop at the target damping
+    (``damping_gain`` for the paper's n = 2, ``contour_gain`` for any n); the Diophantine
+    equation is then solved as the paper solves (33): the integrator p1 = -1 imposed, R and
+    the last pole z3 unknown, z3 returning the slow plant pole. For n > 2 the PI is the
+    minimal-order solution times z^(n-2): (15)-(17) with the closed-loop poles of the PI and
+    n - 2 more at z = 0 return P(z) = (z - 1) z^(n-2), R(z) = (r0 z + r1) z^(n-2). The
+    Sylvester matrix of (17) at those poles is kept for the report, and its singularity (a
+    plant zero on a plant pole) refuses the point.
     """
-    b1, b2 = plant.b[..., 0], plant.b[..., 1]
+    b = plant.b
+    n = b.shape[-1]
+    batch = b.shape[:-1]
     z_fast, z_slow = plant.poles[..., 0], plant.poles[..., 1]
-    zeta = np.broadcast_to(np.asarray(damping_ratio, dtype=float), b1.shape)
-    degenerate = ~(np.isfinite(b1) & np.isfinite(b2) & (b1 > 0.0) & (b2 >= 0.0))
-    b1s = np.where(degenerate, 1.0, b1)
-    b2s = np.where(degenerate, 0.0, b2)
-    b = np.stack([b1s, b2s], axis=-1)
-    gain, z_dom, reachable = damping_gain(b1s, b2s, z_fast, zeta)
+    zeta = np.broadcast_to(np.asarray(damping_ratio, dtype=float), batch)
+    if n == 2:
+        b1, b2 = b[..., 0], b[..., 1]
+        degenerate = ~(np.isfinite(b1) & np.isfinite(b2) & (b1 > 0.0) & (b2 >= 0.0))
+        b1s = np.where(degenerate, 1.0, b1)
+        b2s = np.where(degenerate, 0.0, b2)
+        b = np.stack([b1s, b2s], axis=-1)
+        gain, z_dom, reachable = damping_gain(b1s, b2s, z_fast, zeta)
+        others = np.zeros(batch + (0,), complex)
+    else:
+        degenerate = ~(np.all(np.isfinite(b), axis=-1) & np.isfinite(z_fast) & np.isfinite(z_slow)
+                       & (plant.dc_gain > 0.0))
+        b = np.where(degenerate[..., None], np.eye(1, n, n - 1)[0], b)
+        # Q(z) = (z - 1)(z - z_fast) z^(n-2): the loop's poles once the slow one is cancelled
+        q = np.zeros(batch + (n + 1,))
+        q[..., 0], q[..., 1], q[..., 2] = 1.0, -(1.0 + z_fast), z_fast
+        q = np.where(degenerate[..., None], np.eye(1, n + 1, 0)[0], q)
+        with np.errstate(divide="ignore"):
+            x_fast = -np.log(np.where(degenerate, 0.5, z_fast))
+        gain, z_dom, others, reachable = contour_gain(q, b, zeta, _CONTOUR_SPAN * np.minimum(np.pi, x_fast))
+        others = np.where(reachable[..., None], others, 0.0)
     pair = np.where(reachable[..., None], np.stack([z_dom, np.conj(z_dom)], axis=-1), 0.0)
-    _, r_dio, z3, singular_int = solve_diophantine_integral(plant.a, b, poly_from_roots(pair))
+    origin = np.zeros(batch + (n - 2,), complex)
+    chosen = np.concatenate([pair, others, origin], axis=-1)
+    _, r_dio, z3, singular_int = solve_diophantine_integral(plant.a, b, poly_from_roots(chosen))
     # The controller itself is (30) as designed: Kc (z - z_slow)/(z - 1), so that the zero sits
     # on the slow pole and the integrator on z = 1 exactly; the Diophantine solution, which
     # agrees to rounding (its z3 is the slow pole), is reported beside it. In z-coefficients
     # it loses digits when the poles crowd z = 1 (T << T2); (30) does not.
-    one = np.ones_like(b1)
+    one = np.ones(batch)
     p = np.stack([one, -one], axis=-1)
     r = np.stack([gain, -gain * z_slow], axis=-1)
-    # (32): the three closed-loop poles, and (17)'s matrix and right-hand side at them.
-    target = np.concatenate([pair, z_slow[..., None] + 0j], axis=-1)
+    # (32): the closed-loop poles, and (17)'s matrix and right-hand side at them.
+    target = np.concatenate([pair, others, z_slow[..., None] + 0j, origin], axis=-1)
     _, _, singular, S, rhs = solve_diophantine(plant.a, b, poly_from_roots(target))
-    status = np.full(b1.shape, "ok", dtype="<U24")
+    status = np.full(batch, "ok", dtype="<U24")
     status = np.where(singular | singular_int, "sylvester_singular", status)
     status = np.where(~reachable, "damping_unreachable", status)
     status = np.where(degenerate, "degenerate_plant", status)
@@ -303,15 +458,16 @@ def design_controller(plant: SampledPlant, damping_ratio) -> Controller:
 def root_locus(plant: SampledPlant, ctrl: Controller, gains) -> np.ndarray:
     """Closed-loop poles of Kc (z - z_slow)/(z - 1) G(z) for each gain in ``gains``.
 
-    Batch of one; returns (len(gains), 3) complex: the roots of
-    (z - 1) A(z) + K (z - z_slow) B(z), the locus of Fig. 5 (the cancelled pole stays put).
+    Batch of one; returns (len(gains), n+1) complex: the roots of
+    (z - 1) A(z) + K (z - z_slow) B(z), the locus of Fig. 5 (the cancelled pole stays put),
+    all gains in one batched eigenvalue call.
     """
-    a = np.ravel(plant.a)[:3]
-    b = np.ravel(plant.b)[:2]
+    n = int(np.ravel(plant.order)[0]) if plant.order is not None else plant.b.shape[-1]
+    a = np.ravel(plant.a[..., : n + 1] if plant.a.ndim == 1 else plant.a[0, : n + 1])
+    b = np.ravel(plant.b[..., :n] if plant.b.ndim == 1 else plant.b[0, :n])
     z_slow = float(np.ravel(plant.poles)[1])
-    pa = np.polymul([1.0, -1.0], a)
-    rb = np.polymul([1.0, -z_slow], b)
-    out = []
-    for k in np.asarray(gains, dtype=float):
-        out.append(np.sort_complex(np.roots(np.polyadd(pa, k * rb))))
-    return np.array(out)
+    pa = np.convolve([1.0, -1.0], a)          # np.convolve keeps B's leading zeros; polymul would not
+    rb = np.concatenate([[0.0], np.convolve([1.0, -z_slow], b)])
+    k = np.asarray(gains, dtype=float)
+    roots = poly_roots(pa[None, :] + k[:, None] * rb[None, :])
+    return np.sort_complex(roots)

@@ -14,7 +14,7 @@ import numpy as np
 
 from ._numerics import polymul
 
-__all__ = ["Margins", "open_loop", "open_loop_at_w", "margins", "w_to_rad_s"]
+__all__ = ["Margins", "open_loop", "open_loop_at_w", "margins", "sensitivity_peak", "w_to_rad_s"]
 
 
 @dataclass(frozen=True)
@@ -33,6 +33,9 @@ class Margins:
     phase_margin_rad_s: np.ndarray
     phase_crossovers_w: np.ndarray     # every w > 0 where the loop is real and negative (NaN-padded)
     gain_crossovers_w: np.ndarray      # every w > 0 where |L| = 1 (NaN-padded)
+    sensitivity_peak: np.ndarray = None      # Ms = max |1/(1 + L)| on the unit circle
+    sensitivity_peak_w: np.ndarray = None    # its w-plane frequency (inf: the Nyquist point)
+    sensitivity_peak_rad_s: np.ndarray = None
 
 
 def open_loop(plant, ctrl):
@@ -116,6 +119,47 @@ def _positive_real_roots(asc):
     return np.where(v > 0, v, np.nan)
 
 
+def _abs2_v(re, im):
+    """|re + j im|^2 as a polynomial in v = w^2 (ascending): it is even in w."""
+    return (polymul(re, re) + polymul(im, im))[..., 0::2]
+
+
+def _derivative(asc):
+    return asc[..., 1:] * np.arange(1, asc.shape[-1])
+
+
+def sensitivity_peak(num, den, period_s):
+    """Ms = max over the unit circle of |S| = |1/(1 + L)| = |D|/|D + N|, L = num/den, exactly.
+
+    In the w-plane |S|^2 = P1(v)/P2(v), v = w^2, with P1 = |D(jw)|^2 and P2 = |(D + N)(jw)|^2
+    polynomials (the factors (1 - jw)^m cancel). Its maxima are at the positive real roots
+    of P1' P2 - P1 P2' or at the ends (w = 0, and the Nyquist point z = -1, w = inf); |S| is
+    evaluated at each and the largest taken. Returns (Ms, w, omega rad/s).
+    """
+    T = np.asarray(period_s, dtype=float)
+    wd = _w_plane(den)
+    wt = _w_plane(den + num)
+    p1 = _abs2_v(*_split_jw(wd))
+    p2 = _abs2_v(*_split_jw(wt))
+    stationary = polymul(_derivative(p1), p2) - polymul(p1, _derivative(p2))
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        w = np.sqrt(_positive_real_roots(stationary))
+        w = np.concatenate([np.zeros(w.shape[:-1] + (1,)), w], axis=-1)
+        s_w = np.abs(1.0 / (1.0 + open_loop_at_w(num, den, np.nan_to_num(w, nan=0.0))))
+        s_w = np.where(np.isfinite(w), s_w, -np.inf)
+        s_nyq = np.abs(_polyval(den, -1.0) / (_polyval(den, -1.0) + _polyval(num, -1.0)))
+        cand = np.concatenate([s_w, s_nyq[..., None]], axis=-1)
+        cand_w = np.concatenate([w, np.full(w.shape[:-1] + (1,), np.inf)], axis=-1)
+        cand = np.where(np.isnan(cand), -np.inf, cand)
+        pick = np.argmax(cand, axis=-1)
+        ms = np.take_along_axis(cand, pick[..., None], axis=-1)[..., 0]
+        ms_w = np.take_along_axis(cand_w, pick[..., None], axis=-1)[..., 0]
+        bad = ~np.isfinite(ms)
+    ms = np.where(bad, np.nan, ms)
+    ms_w = np.where(bad, np.nan, ms_w)
+    return ms, ms_w, w_to_rad_s(ms_w, T)
+
+
 def margins(num, den, period_s) -> Margins:
     """Gain and phase margins of L = num/den (descending z-polynomials of equal length)."""
     T = np.asarray(period_s, dtype=float)
@@ -152,8 +196,10 @@ def margins(num, den, period_s) -> Margins:
         else:
             pm = np.full(T.shape, np.inf)
             pm_w = np.full(T.shape, np.nan)
+    ms, ms_w, ms_rad_s = sensitivity_peak(num, den, T)
     return Margins(
         gain_margin_db=gm, gain_margin_w=gm_w, gain_margin_rad_s=w_to_rad_s(gm_w, T),
         phase_margin_deg=pm, phase_margin_w=pm_w, phase_margin_rad_s=w_to_rad_s(pm_w, T),
         phase_crossovers_w=cand_w,
-        gain_crossovers_w=w_gc)
+        gain_crossovers_w=w_gc, sensitivity_peak=ms, sensitivity_peak_w=ms_w,
+        sensitivity_peak_rad_s=ms_rad_s)

@@ -1,12 +1,15 @@
 """The whole design pipeline of the paper, from operating points to margins and step metrics.
 
 One code path: ``design_points`` works on arrays with a leading batch axis; ``design`` runs
-a spec through it as a batch of one.
+a spec through it as a batch of one. A batch may mix loops of different order (delays, the
+mean-speed measurement): the plants are discretised together, then the rows of each order
+go through the same stages as one batch, and the results are put back in row order
+(arrays of the lower orders NaN-padded to the largest).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from functools import cached_property
 
 import numpy as np
@@ -16,10 +19,86 @@ from .design import VERIFY_DAMPING_TOL, Controller, design_controller
 from .engine import LinearModel, linearise, open_loop_step_metrics
 from .errors import DesignError
 from .frequency import Margins, margins, open_loop
-from .sampling import SampledPlant, firing_interval_s, zoh
+from .sampling import SampledPlant, discretise, firing_interval_s
 from .spec import Spec
 
-__all__ = ["Design", "design_points", "design"]
+__all__ = ["Design", "Evaluation", "design_points", "design", "evaluate"]
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """A given controller on a given loop: its closed loop, margins and step, batch-shaped.
+
+    ``paper_design_on_loop`` of a design is one: the controller the paper's ideal loop gives
+    (same engine, period and damping) on the loop as it is.
+    """
+
+    controller: Controller
+    loop: ClosedLoop
+    margins: Margins
+    step: StepMetrics
+
+
+def evaluate(plant: SampledPlant, ctrl: Controller) -> Evaluation:
+    """Close ``ctrl`` around ``plant`` (one order) and measure it: poles, margins, Ms, step."""
+    loop = close_loop(plant, ctrl)
+    num, den = open_loop(plant, ctrl)
+    return Evaluation(controller=ctrl, loop=loop, margins=margins(num, den, plant.period_s),
+                      step=step_metrics(loop, plant.period_s))
+
+
+def _merge(parts, groups, size):
+    """One dataclass of arrays from ``parts`` (same class), part i holding rows ``groups[i]``;
+    trailing axes padded to the largest (NaN, False, 0 or "")."""
+    if len(parts) == 1 and np.array_equal(groups[0], np.arange(size)):
+        return parts[0]
+    values = {}
+    for f in fields(parts[0]):
+        items = [getattr(p, f.name) for p in parts]
+        if not isinstance(items[0], np.ndarray):
+            values[f.name] = (_merge(items, groups, size) if hasattr(items[0], "__dataclass_fields__")
+                              else items[0])
+            continue
+        trailing = tuple(max(a.shape[k] for a in items) for k in range(1, items[0].ndim))
+        dtype = np.result_type(*items)
+        fill = {"U": "", "S": b"", "b": False, "i": 0, "u": 0}.get(dtype.kind, np.nan)
+        out = np.full((size,) + trailing, fill, dtype=dtype)
+        for a, rows in zip(items, groups):
+            out[(rows,) + tuple(slice(0, n) for n in a.shape[1:])] = a
+        values[f.name] = out
+    return type(parts[0])(**values)
+
+
+def _by_order(plant: SampledPlant, fn, *row_args):
+    """``fn(plant_of_one_order, *args_of_those_rows)`` for each order in the batch, merged."""
+    order = np.ravel(plant.order)
+    orders = np.unique(order)
+    if orders.size == 1:
+        return fn(plant.take(np.arange(order.size)), *row_args), None
+    groups = [np.nonzero(order == n)[0] for n in orders]
+    parts = [fn(plant.take(rows), *(np.asarray(a)[rows] for a in row_args)) for rows in groups]
+    return parts, groups
+
+
+def _design_stages(plant: SampledPlant, zeta):
+    """Design and evaluate on plants of one order; returns (controller, Evaluation)."""
+    ctrl = design_controller(plant, zeta)
+    loop = close_loop(plant, ctrl)
+    # Never call a point "ok" whose own closed loop is unstable or off the target damping
+    # (possible only far outside the model's time scales, where rounding takes over).
+    # The damping is checked where the pair is well apart (|Im z| > 1e-3 |1 - z|): near the
+    # break-in point, where the pair coalesces, eigenvalues are only good to sqrt(eps).
+    pair = ctrl.target_poles[..., 0]
+    with np.errstate(invalid="ignore"):
+        apart = np.abs(pair.imag) > 1e-3 * np.abs(1.0 - pair)
+        on_target = np.abs(loop.damping_ratio - zeta) <= VERIFY_DAMPING_TOL
+        verified = loop.stable & (on_target | ~apart)
+    unreliable = (ctrl.status == "ok") & ~verified
+    if np.any(unreliable):
+        ctrl = replace(ctrl, status=np.where(unreliable, "numerically_unreliable", ctrl.status))
+    num, den = open_loop(plant, ctrl)
+    return Evaluation(controller=ctrl, loop=loop, margins=margins(num, den, plant.period_s),
+                      step=step_metrics(loop, plant.period_s))
 
 
 @dataclass(frozen=True)
@@ -35,6 +114,7 @@ class Design:
     margins: Margins
     step: StepMetrics
     spec: Spec | None = None
+    paper_design_on_loop: Evaluation | None = None   # None where the loop is the paper's
 
     @cached_property
     def open_loop_step(self):
@@ -72,53 +152,60 @@ class Design:
 
 def design_points(*, cylinders, stroke, rpm, power_kw, fuel_rate_kg_s, rack, inertia_kgm2,
                   transmission_efficiency=0.98, pressure_buildup_deg=75.0,
-                  damping_ratio=0.7, period_s=None, spec=None) -> Design:
+                  damping_ratio=0.7, period_s=None, injection_delay_deg=0.0,
+                  speed_measurement="instant", computation_delay=0, spec=None,
+                  compare_paper=False) -> Design:
     """Run (1)-(38) for a batch of operating points (all arguments broadcast to one 1-D shape).
 
-    ``period_s`` None (or NaN entries) means the firing interval. Points that cannot be
-    designed carry their reason in ``status`` and NaN in the fields that depend on it.
+    ``period_s`` None (or NaN entries) means the firing interval. ``injection_delay_deg``
+    (crank angle, converted at each point's speed), ``speed_measurement`` ("instant" or
+    "mean") and ``computation_delay`` (whole samples) describe the loop; the defaults are
+    the paper's. Points that cannot be designed carry their reason in ``status`` and NaN in
+    the fields that depend on it. ``compare_paper``: also evaluate the controller of the
+    paper's ideal loop on each point's loop (``Design.paper_design_on_loop``).
     """
     args = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, dtype=float)) for v in (
         cylinders, stroke, rpm, power_kw, fuel_rate_kg_s, rack, inertia_kgm2,
         transmission_efficiency, pressure_buildup_deg, damping_ratio,
-        np.nan if period_s is None else period_s)))
-    (cyl, strk, rpm_, pkw, mf, rk, J, eta, alpha, zeta, period) = (np.ravel(a) for a in args)
+        np.nan if period_s is None else period_s, injection_delay_deg, computation_delay)),
+        np.atleast_1d(np.asarray(speed_measurement)))
+    (cyl, strk, rpm_, pkw, mf, rk, J, eta, alpha, zeta, period, inj_deg, delay, measurement) = (
+        np.ravel(a) for a in args)
     model = linearise(rpm_, pkw, mf, rk, J, eta, alpha)
     firing = firing_interval_s(cyl, strk, model.omega_rad_s)
     overridden = np.isfinite(period)
     T = np.where(overridden, period, firing)
-    plant = zoh(model.gain_rpm_per_rack, model.t1_s, model.t2_s, T)
-    ctrl = design_controller(plant, zeta)
-    loop = close_loop(plant, ctrl)
-    # Never call a point "ok" whose own closed loop is unstable or off the target damping
-    # (possible only far outside the model's time scales, where rounding takes over).
-    # The damping is checked where the pair is well apart (|Im z| > 1e-3 |1 - z|): near the
-    # break-in point, where the pair coalesces, eigenvalues are only good to sqrt(eps).
-    pair = ctrl.target_poles[..., 0]
-    with np.errstate(invalid="ignore"):
-        apart = np.abs(pair.imag) > 1e-3 * np.abs(1.0 - pair)
-        on_target = np.abs(loop.damping_ratio - zeta) <= VERIFY_DAMPING_TOL
-        verified = loop.stable & (on_target | ~apart)
-    unreliable = (ctrl.status == "ok") & ~verified
-    if np.any(unreliable):
-        ctrl = replace(ctrl, status=np.where(unreliable, "numerically_unreliable", ctrl.status))
-    num, den = open_loop(plant, ctrl)
-    marg = margins(num, den, T)
-    step = step_metrics(loop, T)
+    tau = np.deg2rad(inj_deg) / model.omega_rad_s          # the injection delay at this speed
+    mean = measurement == "mean"
+    delay = delay.astype(np.int64)
+    plant = discretise(model.gain_rpm_per_rack, model.t1_s, model.t2_s, T, tau, mean, delay)
+    size = T.size
+    parts, groups = _by_order(plant, _design_stages, zeta)
+    ev = parts if groups is None else _merge(parts, groups, size)
+    paper = None
+    if compare_paper and not np.all(plant.ideal):
+        ideal = discretise(model.gain_rpm_per_rack, model.t1_s, model.t2_s, T)
+        paper_ctrl = design_controller(ideal, zeta)
+        parts, groups = _by_order(plant, lambda p, *c: evaluate(p, Controller(*c)),
+                                  *(getattr(paper_ctrl, f.name) for f in fields(paper_ctrl)))
+        paper = parts if groups is None else _merge(parts, groups, size)
     return Design(model=model, firing_interval_s=firing, period_overridden=overridden,
-                  plant=plant, controller=ctrl, loop=loop, margins=marg, step=step, spec=spec)
+                  plant=plant, controller=ev.controller, loop=ev.loop, margins=ev.margins, step=ev.step,
+                  spec=spec, paper_design_on_loop=paper)
 
 
 def design(spec: Spec) -> Design:
     """Design the governor for one spec (a batch of one). Raises DesignError if impossible."""
     from .design import REASONS
-    e, m, d = spec.engine, spec.model, spec.design
+    e, m, d, g = spec.engine, spec.model, spec.design, spec.governor
     result = design_points(
         cylinders=e.cylinders, stroke=e.stroke, rpm=e.rpm, power_kw=e.power_kw,
         fuel_rate_kg_s=e.fuel_rate_kg_s, rack=e.rack, inertia_kgm2=e.inertia_kgm2,
         transmission_efficiency=m.transmission_efficiency,
         pressure_buildup_deg=m.pressure_buildup_deg,
-        damping_ratio=d.damping_ratio, period_s=d.period_s, spec=spec)
+        damping_ratio=d.damping_ratio, period_s=d.period_s,
+        injection_delay_deg=m.injection_delay_deg, speed_measurement=g.speed_measurement,
+        computation_delay=g.computation_delay, spec=spec, compare_paper=True)
     status = str(result.status[0])
     if status != "ok":
         raise DesignError(status, f"{spec.engine.name}: no design at damping {d.damping_ratio:g}, "

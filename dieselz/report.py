@@ -45,6 +45,7 @@ def design_report(d, files=()) -> dict:
             "source": spec.source if spec else None,
             "model": dict(vars(spec.model)) if spec else {},
             "design": dict(vars(spec.design)) if spec else {},
+            "governor": dict(vars(spec.governor)) if spec else {},
         },
         "model": {
             "omega_rad_s": _num(g(m.omega_rad_s)),
@@ -70,10 +71,16 @@ def design_report(d, files=()) -> dict:
             "period_s": _num(g(pl.period_s)),
             "firing_interval_s": _num(g(d.firing_interval_s)),
             "source": "override" if bool(g(d.period_overridden)) else "firing",
+            "speed_measurement": "mean" if bool(g(pl.mean)) else "instant",
+            "computation_delay_samples": int(g(pl.computation_delay)),
+            "injection_delay_s": _num((int(g(pl.delay_samples)) + float(g(pl.delay_fraction))) * float(g(pl.period_s))),
+            "injection_delay_samples": _num(int(g(pl.delay_samples)) + float(g(pl.delay_fraction))),
         },
         "plant": {
+            "order": int(g(pl.order)),
             "b": _arr(row(pl.b)),
             "a": _arr(row(pl.a)),
+            "b_speed": _arr(row(pl.b_speed)),
             "poles": _arr(row(pl.poles).astype(complex)),
             "zeros": _arr(row(pl.zeros).astype(complex)),
             "dc_gain_rpm_per_rack": _num(g(pl.dc_gain)),
@@ -87,7 +94,7 @@ def design_report(d, files=()) -> dict:
             "gain": _num(g(c.gain)),
             "zero": _num(g(c.zero)),
             "sylvester": {
-                "unknowns": ["p1", "r1", "r0"],
+                "unknowns": _unknowns(int(g(pl.order))),
                 "matrix": _arr(row(c.sylvester)),
                 "rhs": _arr(row(c.rhs)),
             },
@@ -118,6 +125,10 @@ def design_report(d, files=()) -> dict:
             "phase_margin_deg": _num(g(mg.phase_margin_deg)),
             "phase_margin_w": _num(g(mg.phase_margin_w)),
             "phase_margin_rad_s": _num(g(mg.phase_margin_rad_s)),
+            "sensitivity_peak": _num(g(mg.sensitivity_peak)),
+            "sensitivity_peak_w": _num(g(mg.sensitivity_peak_w)),
+            "sensitivity_peak_rad_s": _num(g(mg.sensitivity_peak_rad_s)),
+            "sensitivity_peak_at_nyquist": bool(np.isinf(g(mg.sensitivity_peak_w))),
         },
         "step": {
             "overshoot_pct": _num(g(st.overshoot_pct)),
@@ -130,9 +141,35 @@ def design_report(d, files=()) -> dict:
             "intersample_overshoot_pct": _num(peak[0]),
             "intersample_peak_time_s": _num(peak[1]),
         },
+        "paper_design_on_loop": _paper_on_loop(d.paper_design_on_loop),
         "files": [str(f) for f in files],
     }
     return report
+
+
+def _unknowns(n: int) -> list[str]:
+    """The unknowns of (17) in its column order: [p_{n-1} .. p1, r_{n-1} .. r0]."""
+    return [f"p{k}" for k in range(n - 1, 0, -1)] + [f"r{k}" for k in range(n - 1, -1, -1)]
+
+
+def _paper_on_loop(ev):
+    """The paper's ideal-loop controller evaluated on the loop as it is (None on the ideal loop)."""
+    if ev is None:
+        return None
+    g = lambda field: np.ravel(field)[0]  # noqa: E731
+    return {
+        "note": "the controller the paper's ideal loop gives (same engine, period and damping target), "
+                "on this loop",
+        "controller": {"r": _arr(np.asarray(ev.controller.r)[0]), "p": _arr(np.asarray(ev.controller.p)[0])},
+        "damping_ratio": _num(g(ev.loop.damping_ratio)),
+        "stable": bool(g(ev.loop.stable)),
+        "poles": _arr(np.asarray(ev.loop.poles)[0]),
+        "gain_margin_db": _num(g(ev.margins.gain_margin_db)),
+        "phase_margin_deg": _num(g(ev.margins.phase_margin_deg)),
+        "sensitivity_peak": _num(g(ev.margins.sensitivity_peak)),
+        "overshoot_pct": _num(g(ev.step.overshoot_pct)),
+        "settling_time_s": _num(g(ev.step.settling_time_s)),
+    }
 
 
 def to_json(report: dict) -> str:
@@ -177,9 +214,8 @@ def to_markdown(rep: dict) -> str:
     e, m, s, pl, c, cl, mg, st = (rep[k] for k in ("engine", "model", "sampling", "plant", "controller",
                                                    "closed_loop", "margins", "step"))
     co = m["coefficients"]
-    b1, b2 = pl["b"]
-    _, a1, a2 = pl["a"]
     r0, r1 = c["r"]
+    n = pl["order"]
     lines = [
         f"# Governor design: {e.get('name', '?')}",
         "",
@@ -198,6 +234,11 @@ def to_markdown(rep: dict) -> str:
         f"| inertia J | {e['inertia_kgm2']:g} kg m² |",
         f"| transmission efficiency | {rep['spec']['model']['transmission_efficiency']:g} |",
         f"| pressure build-up angle α_v | {rep['spec']['model']['pressure_buildup_deg']:g}° |",
+        f"| injection delay | {rep['spec']['model'].get('injection_delay_deg', 0.0):g}° "
+        f"({_f(s['injection_delay_s'], 4)} s, {_f(s['injection_delay_samples'], 4)} T) |",
+        f"| speed measurement | {s['speed_measurement']} "
+        f"({'the mean over the last firing interval' if s['speed_measurement'] == 'mean' else 'the shaft speed at the firing'}) |",
+        f"| computation delay | {s['computation_delay_samples']} firing(s) |",
         "",
         "## Linear model (1)-(6)",
         "",
@@ -216,11 +257,13 @@ def to_markdown(rep: dict) -> str:
         "",
         f"- firing interval {'2' if e['stroke'] == 2 else '4'}π/(Nω) = {_f(s['firing_interval_s'], 6)} s;"
         f" sampling period T = {_f(s['period_s'], 6)} s ({'override' if s['source'] == 'override' else 'the firing interval'})",
-        f"- G(z) = ({_poly_z(pl['b'])}) / ({_poly_z(pl['a'])})  (29)",
-        f"- poles {', '.join(_complex(p) for p in pl['poles'])}; zero {', '.join(_complex(z) for z in pl['zeros'])};"
+        f"- G(z) = ({_poly_z(pl['b'])}) / ({_poly_z(pl['a'])}), order {n}"
+        + ("  (29)" if n == 2 else ": from the governor's output u(k) to its measurement y(k), "
+           "with the delays and the measurement above (minimal: the exact factors of z removed)"),
+        f"- poles {', '.join(_complex(p) for p in pl['poles'])}; zero{'s' if n > 2 else ''} "
+        f"{', '.join(_complex(z) for z in pl['zeros'] if z[0] is not None)};"
         f" DC gain {_f(pl['dc_gain_rpm_per_rack'], 6)} rpm per unit rack",
-        f"- difference equation: x(k) {'+' if a1 >= 0 else '-'} {abs(a1):.6g}·x(k−1) {'+' if a2 >= 0 else '-'}"
-        f" {abs(a2):.6g}·x(k−2) = {b1:.6g}·u(k−1) + {b2:.6g}·u(k−2)",
+        f"- difference equation: {_difference_equation('y' if s['speed_measurement'] == 'mean' else 'x', pl['a'], pl['b'])}",
         "",
         "## Controller (30)-(35)",
         "",
@@ -238,12 +281,14 @@ def to_markdown(rep: dict) -> str:
         f"- difference equation: u(k) = u(k−1) + {r0:.6g}·e(k) {'-' if r1 < 0 else '+'} {abs(r1):.6g}·e(k−1)",
         f"- state form (35): q_c(k+1) = q_c(k) + {_f(c['state_space']['b'][0], 6)}·e(k),"
         f"  u(k) = q_c(k) + {_f(c['state_space']['d'], 6)}·e(k)",
-        "- Sylvester system (17)/(33), unknowns [p1, r1, r0]:",
+        f"- Sylvester system (17)/(33), unknowns [{', '.join(c['sylvester']['unknowns'])}]"
+        + (":" if n == 2 else f", at the closed-loop poles and {n - 2} more at z = 0 (the PI times "
+           f"z^{n - 2}: P = (z − 1) z^{n - 2}, R = (r0 z + r1) z^{n - 2}):"),
         "",
-        "  | S | | | rhs |",
-        "  |---|---|---|---|",
+        "  | S |" + " |" * (len(S) - 1) + " rhs |",
+        "  |" + "---|" * (len(S) + 1),
     ]
-    lines += [f"  | {S[k][0]:.6g} | {S[k][1]:.6g} | {S[k][2]:.6g} | {rhs[k]:.6g} |" for k in range(3)]
+    lines += ["  | " + " | ".join(f"{v:.6g}" for v in S[k]) + f" | {rhs[k]:.6g} |" for k in range(len(S))]
     lines += [
         "",
         f"  the paper's way (p1 = −1 imposed, z3 unknown) returns r0 = {c['diophantine']['r'][0]:.6g},"
@@ -255,10 +300,10 @@ def to_markdown(rep: dict) -> str:
         f"- poles {', '.join(_complex(p) for p in cl['poles'])}; damping ratios "
         f"{', '.join(_f(z, 4) for z in cl['pole_damping_ratios'])}; dominant pair ζ = {_f(cl['damping_ratio'], 6)};"
         f" {'stable' if cl['stable'] else 'UNSTABLE'}",
-        "- A_s (37), state [q_c, q1, q2]:",
+        f"- A_s (37), state [q_c, {', '.join(f'q{k}' for k in range(1, n + 1))}]:",
         "",
-        "  | | | |",
-        "  |---|---|---|",
+        "  |" + " |" * (n + 1),
+        "  |" + "---|" * (n + 1),
     ]
     lines += ["  | " + " | ".join(f"{v:.6g}" for v in r) + " |" for r in cl["state_space"]["A"]]
     gm_w = "w = ∞ (Nyquist)" if mg["gain_margin_at_nyquist"] else f"w = {_f(mg['gain_margin_w'], 4)}"
@@ -273,6 +318,9 @@ def to_markdown(rep: dict) -> str:
         "|---|---|---|---|",
         f"| gain margin | {_f(mg['gain_margin_db'], 5)} dB | {gm_w.replace('w = ', '')} | {_f(mg['gain_margin_rad_s'], 5)} |",
         f"| phase margin | {_f(mg['phase_margin_deg'], 5)}° | {_f(mg['phase_margin_w'], 4)} | {_f(mg['phase_margin_rad_s'], 5)} |",
+        f"| sensitivity peak Ms = max 1/|1 + Gc G| | {_f(mg['sensitivity_peak'], 5)} | "
+        f"{'∞ (Nyquist)' if mg['sensitivity_peak_at_nyquist'] else _f(mg['sensitivity_peak_w'], 4)} | "
+        f"{_f(mg['sensitivity_peak_rad_s'], 5)} |",
         "",
         "## Unit set-point step",
         "",
@@ -287,9 +335,43 @@ def to_markdown(rep: dict) -> str:
         f"| steady-state error | {_f(st['steady_state_error'], 3)} |",
         "",
     ]
+    paper = rep.get("paper_design_on_loop")
+    if paper is not None:
+        pr0, pr1 = paper["controller"]["r"]
+        lines += [
+            "## The paper's design on this loop",
+            "",
+            "The governor the paper's ideal loop gives (instant speed at the firing, no delays; same engine, "
+            "period and target ζ), run on the loop as it is, beside the governor designed on it:",
+            "",
+            "| | designed on this loop | the paper's design on this loop |",
+            "|---|---|---|",
+            f"| r0, r1 (rack per rpm) | {r0:.6g}, {r1:.6g} | {pr0:.6g}, {pr1:.6g} |",
+            f"| dominant pair ζ | {_f(cl['damping_ratio'], 4)} | {_f(paper['damping_ratio'], 4)} |",
+            f"| closed loop | {'stable' if cl['stable'] else 'UNSTABLE'} | {'stable' if paper['stable'] else 'UNSTABLE'} |",
+            f"| gain margin | {_f(mg['gain_margin_db'], 4)} dB | {_f(paper['gain_margin_db'], 4)} dB |",
+            f"| phase margin | {_f(mg['phase_margin_deg'], 4)}° | {_f(paper['phase_margin_deg'], 4)}° |",
+            f"| sensitivity peak Ms | {_f(mg['sensitivity_peak'], 4)} | {_f(paper['sensitivity_peak'], 4)} |",
+            f"| overshoot (shaft speed at the firings) | {_f(st['overshoot_pct'], 4)} % | {_f(paper['overshoot_pct'], 4)} % |",
+            f"| settling time (±2 %) | {_f(st['settling_time_s'], 4)} s | {_f(paper['settling_time_s'], 4)} s |",
+            "",
+        ]
     if rep["files"]:
         lines += ["## Files", ""] + [f"- `{f}`" for f in rep["files"]] + [""]
     return "\n".join(lines)
+
+
+def _difference_equation(out: str, a, b) -> str:
+    """'x(k) + a1·x(k−1) + … = b1·u(k−1) + …' for A(z) = [1, a1 ..], B(z) = [b1 ..] (zeros left out)."""
+    left = [f"{out}(k)"]
+    for k, v in enumerate(a[1:], 1):
+        if v:
+            left.append(f"{'+' if v >= 0 else '-'} {abs(v):.6g}·{out}(k−{k})")
+    right = []
+    for k, v in enumerate(b, 1):
+        if v:
+            right.append(f"{'+ ' if right and v >= 0 else ('- ' if v < 0 else '')}{abs(v):.6g}·u(k−{k})")
+    return " ".join(left) + " = " + (" ".join(right) or "0")
 
 
 def summary(rep: dict) -> str:
@@ -304,4 +386,21 @@ def summary(rep: dict) -> str:
         f"  margins     GM = {_f(mg['gain_margin_db'], 4)} dB at {gm_w}   PM = {_f(mg['phase_margin_deg'], 4)} deg at w={_f(mg['phase_margin_w'], 4)}",
         f"  step        overshoot {_f(st['overshoot_pct'], 3)} %   rise {_f(st['rise_time_s'], 3)} s   "
         f"settling {_f(st['settling_time_s'], 3)} s",
-    ]) + "\n"
+    ] + _summary_loop(rep)) + "\n"
+
+
+def _summary_loop(rep: dict) -> list[str]:
+    """The loop options and the paper's design on this loop, when the loop is not the paper's."""
+    paper = rep.get("paper_design_on_loop")
+    if paper is None:
+        return [f"  Ms          {_f(rep['margins']['sensitivity_peak'], 4)}"]
+    s = rep["sampling"]
+    return [
+        f"  Ms          {_f(rep['margins']['sensitivity_peak'], 4)}   loop: {s['speed_measurement']} speed, "
+        f"computation delay {s['computation_delay_samples']}, injection delay {_f(s['injection_delay_s'], 3)} s "
+        f"(plant order {rep['plant']['order']})",
+        f"  the paper's design on this loop: zeta = {_f(paper['damping_ratio'], 3)}, "
+        f"GM = {_f(paper['gain_margin_db'], 4)} dB, PM = {_f(paper['phase_margin_deg'], 4)} deg, "
+        f"Ms = {_f(paper['sensitivity_peak'], 4)}, overshoot {_f(paper['overshoot_pct'], 3)} %"
+        + ("" if paper["stable"] else "  (UNSTABLE)"),
+    ]

@@ -18,7 +18,11 @@ else:  # pragma: no cover - exercised on Python 3.10 only
 
 from .errors import SpecError
 
-__all__ = ["Engine", "Model", "DesignTarget", "Spec", "load_spec", "parse_spec", "MAX_SPEC_BYTES"]
+__all__ = ["Engine", "Model", "Governor", "DesignTarget", "Spec", "load_spec", "parse_spec", "MAX_SPEC_BYTES",
+           "SPEED_MEASUREMENTS", "COMPUTATION_DELAYS"]
+
+SPEED_MEASUREMENTS = ("instant", "mean")
+COMPUTATION_DELAYS = (0, 1, 2)
 
 MAX_SPEC_BYTES = 1 << 20
 
@@ -40,10 +44,28 @@ class Engine:
 
 @dataclass(frozen=True)
 class Model:
-    """[model]: the constants of (2) and (4)."""
+    """[model]: the constants of (2) and (4), and the injection delay."""
 
     transmission_efficiency: float = 0.98
     pressure_buildup_deg: float = 75.0
+    # Crank angle from the pump's sample of the rack to the start of the pressure build-up
+    # (2): a transport delay on the rack path, at the operating speed. 0: the paper.
+    injection_delay_deg: float = 0.0
+
+
+@dataclass(frozen=True)
+class Governor:
+    """[governor]: how the digital governor sees the engine. The defaults are the paper's."""
+
+    # "instant": the shaft speed at the firing (the paper); "mean": the mean speed over the
+    # last firing interval (crank angle travelled / time), as a pulse pickup timed over it gives.
+    speed_measurement: str = "instant"
+    # Whole firings between a measurement and the injection that uses it (0: the paper).
+    computation_delay: int = 0
+
+    @property
+    def is_ideal(self) -> bool:
+        return self.speed_measurement == "instant" and self.computation_delay == 0
 
 
 @dataclass(frozen=True)
@@ -60,24 +82,42 @@ class Spec:
     model: Model = field(default_factory=Model)
     design: DesignTarget = field(default_factory=DesignTarget)
     source: str | None = None
+    governor: Governor = field(default_factory=Governor)
 
-    def with_overrides(self, period_s=None, damping_ratio=None) -> "Spec":
-        """The spec with CLI overrides applied and checked (``--period``, ``--damping``)."""
+    @property
+    def is_ideal_loop(self) -> bool:
+        """The paper's loop: instant measurement, no computation or injection delay."""
+        return self.governor.is_ideal and self.model.injection_delay_deg == 0.0
+
+    def with_overrides(self, period_s=None, damping_ratio=None, speed_measurement=None,
+                       computation_delay=None) -> "Spec":
+        """The spec with CLI overrides applied and checked (``--period``, ``--damping``,
+        ``--measurement``, ``--computation-delay``)."""
         problems = []
-        design = self.design
+        design, governor = self.design, self.governor
         if period_s is not None and _check_number(problems, "--period", period_s, lo=0.0, lo_open=True):
             design = replace(design, period_s=float(period_s))
         if damping_ratio is not None and _check_number(problems, "--damping", damping_ratio,
                                                        lo=0.0, hi=1.0, lo_open=True, hi_open=True):
             design = replace(design, damping_ratio=float(damping_ratio))
+        if speed_measurement is not None:
+            if speed_measurement in SPEED_MEASUREMENTS:
+                governor = replace(governor, speed_measurement=speed_measurement)
+            else:
+                problems.append(f"--measurement: must be one of {', '.join(SPEED_MEASUREMENTS)} "
+                                f"(got {_fmt(speed_measurement)})")
+        if computation_delay is not None:
+            if _check(problems, "--computation-delay", "int", ("in", COMPUTATION_DELAYS), computation_delay):
+                governor = replace(governor, computation_delay=int(computation_delay))
         if problems:
             raise SpecError(problems, self.source)
-        return replace(self, design=design)
+        return replace(self, design=design, governor=governor)
 
     def as_dict(self) -> dict:
         return {
             "engine": dict(vars(self.engine)),
             "model": dict(vars(self.model)),
+            "governor": dict(vars(self.governor)),
             "design": dict(vars(self.design)),
         }
 
@@ -98,6 +138,13 @@ _SCHEMA = {
     "model": {
         "transmission_efficiency": ("float", False, ("range", 0.0, 1.0)),
         "pressure_buildup_deg": ("float", False, ("range", 0.0, 720.0)),
+        # [0, 720]: beyond one four-stroke cycle a delay is not an injection delay (and it would
+        # make the sampled plant's order grow without bound)
+        "injection_delay_deg": ("float", False, ("closed", 0.0, 720.0)),
+    },
+    "governor": {
+        "speed_measurement": ("str", False, ("in", SPEED_MEASUREMENTS)),
+        "computation_delay": ("int", False, ("in", COMPUTATION_DELAYS)),
     },
     "design": {
         "damping_ratio": ("float", False, ("open", 0.0, 1.0)),
@@ -164,6 +211,9 @@ def _check(problems, key, kind, constraint, value):
         if not isinstance(value, str) or not value.strip():
             problems.append(f"{key}: must be a non-empty string (got {_fmt(value)})")
             return False
+        if constraint is not None and constraint[0] == "in" and value not in constraint[1]:
+            problems.append(f"{key}: must be one of {', '.join(map(repr, constraint[1]))} (got {_fmt(value)})")
+            return False
         return True
     if kind == "int":
         if isinstance(value, bool) or not isinstance(value, int):
@@ -180,6 +230,8 @@ def _check(problems, key, kind, constraint, value):
         return _check_number(problems, key, value, lo=constraint[1], lo_open=True)
     if op == "range":      # (lo, hi]
         return _check_number(problems, key, value, lo=constraint[1], hi=constraint[2], lo_open=True)
+    if op == "closed":     # [lo, hi]
+        return _check_number(problems, key, value, lo=constraint[1], hi=constraint[2])
     if op == "open":       # (lo, hi)
         return _check_number(problems, key, value, lo=constraint[1], hi=constraint[2], lo_open=True, hi_open=True)
     if op == "in" and value not in constraint[1]:
@@ -239,7 +291,8 @@ def parse_spec(text: str, source: str | None = None) -> Spec:
     if problems:
         raise SpecError(problems, source)
     return Spec(engine=Engine(**eng), model=Model(**values["model"]),
-                design=DesignTarget(**values["design"]), source=source)
+                design=DesignTarget(**values["design"]), source=source,
+                governor=Governor(**values["governor"]))
 
 
 def load_spec(path) -> Spec:

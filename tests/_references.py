@@ -296,7 +296,7 @@ def _leaves(obj, prefix=""):
         if type(obj).__name__ == "Design":
             names += [n for n in _EXTRA if hasattr(obj, n)]
         for name in names:
-            if name == "spec":
+            if name == "spec" or getattr(obj, name) is None:
                 continue
             yield from _leaves(getattr(obj, name), f"{prefix}{name}.")
     else:

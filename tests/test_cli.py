@@ -41,7 +41,10 @@ def test_design_json_is_the_report_and_matches_the_paper(tmp_path):
     np.testing.assert_allclose(rep["controller"]["r"][0], 0.04086, atol=5e-6)   # printed to 4 s.f.
     np.testing.assert_allclose(rep["controller"]["r"][1], -0.0366, atol=5e-5)   # printed to 3 s.f.
     assert rep["sampling"] == {"period_s": 0.1, "firing_interval_s": pytest.approx(2 * np.pi / (5 * 115 * np.pi / 30)),
-                               "source": "override"}
+                               "source": "override", "speed_measurement": "instant",
+                               "computation_delay_samples": 0, "injection_delay_s": 0.0,
+                               "injection_delay_samples": 0.0}
+    assert rep["paper_design_on_loop"] is None          # the paper's own loop
     for key in ("engine", "model", "sampling", "plant", "controller", "closed_loop", "margins", "step", "files"):
         assert key in rep
     for key in ("omega_rad_s", "tau_c_s", "gain_rpm_per_rack", "t1_s", "t2_s", "poles_rad_s", "coefficients"):

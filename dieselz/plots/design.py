@@ -263,8 +263,18 @@ def _branches(plant, ctrl, gains, z_slow):
     drop = np.argmin(np.abs(roots - z_slow), axis=-1)
     keep = np.ones(roots.shape, bool)
     keep[np.arange(len(roots)), drop] = False
-    pair = roots[keep].reshape(len(roots), 2)
+    moving = roots.shape[-1] - 1
+    pair = roots[keep].reshape(len(roots), moving)
     complex_pair = np.abs(pair.imag).max(axis=-1) > 1e-9
+    if moving > 2:
+        # Higher-order loops (delays, the mean measurement): each branch followed from gain to
+        # gain by the nearest-root assignment, so that every line is one root's path.
+        from scipy.optimize import linear_sum_assignment
+        tracked = pair.copy()
+        for i in range(1, len(pair)):
+            cost = np.abs(tracked[i - 1][:, None] - pair[i][None, :])
+            tracked[i] = pair[i][linear_sum_assignment(cost)[1]]
+        return tracked, complex_pair
     key = np.where(complex_pair[:, None], pair.imag, pair.real)
     order = np.argsort(-key, axis=-1, kind="stable")
     return np.take_along_axis(pair, order, axis=-1), complex_pair
@@ -328,15 +338,18 @@ def plot_rootlocus(d, path) -> Path:
     kc = _first(d.controller.gain)
     zeta_target = _first(d.controller.damping_ratio)
     z_fast, z_slow = (float(v) for v in np.ravel(d.plant.poles)[:2])
-    z_plant = _first(d.plant.zeros)
+    zeros_plant = np.ravel(d.plant.zeros)
+    zeros_plant = zeros_plant[np.isfinite(zeros_plant)]
+    z_plant = zeros_plant[np.argmin(np.abs(zeros_plant - 1.0))].real if zeros_plant.size else math.nan
     z_ctrl = _first(d.controller.zero)
-    poles_cl = np.ravel(d.loop.poles)[:3]
+    poles_cl = np.ravel(d.loop.poles)
     zeta_cl = _first(d.loop.damping_ratio)
     gm = _first(d.margins.gain_margin_db)
 
     k_max = 3.0 * kc
     k_limit = kc * 10.0 ** (gm / 20.0) if math.isfinite(gm) else math.nan
-    k_break = _break_away_gain(d.plant, d.controller, k_max, z_slow)
+    order = int(_first(d.plant.order)) if d.plant.order is not None else 2
+    k_break = _break_away_gain(d.plant, d.controller, k_max, z_slow) if order == 2 else None
     gains = [np.linspace(0.0, k_max, 1201), [kc]]
     if k_break is not None:
         # the pair leaves the real axis like sqrt(K - K_b): crowd the gains there
@@ -360,7 +373,7 @@ def plot_rootlocus(d, path) -> Path:
         ax, zoom = fig.subplots(1, 2)
         for a in (ax, zoom):
             contour = _draw_z_plane(a, zeta_target, labels=a is ax)
-            for i in range(2):
+            for i in range(branch.shape[-1]):
                 a.plot(branch[:, i].real, branch[:, i].imag, color=_SPEED, lw=1.8,
                        label=f"root locus, 0 ≤ K ≤ {k_max:.4g} (3 Kc)" if i == 0 else None)
                 if beyond is not None:
@@ -370,10 +383,17 @@ def plot_rootlocus(d, path) -> Path:
                 a.plot(at_limit.real, at_limit.imag, "D", color=_LIMIT, ms=6, mfc="none", mew=1.5,
                        label=f"stability limit |z| = 1 at K = {k_limit:.4g} (GM {gm:.2f} dB)")
             # open-loop poles and zeros of Gc(z) G(z)
-            a.plot([1.0, z_fast], [0.0, 0.0], "x", color="k", ms=9, mew=2,
-                   label=f"open-loop poles: integrator z = 1, plant z = {z_fast:.4f}")
-            a.plot([z_plant], [0.0], "o", color="k", ms=8, mfc="none", mew=1.6,
-                   label=f"open-loop zero (plant) z = {z_plant:.4f}")
+            a.plot([1.0, z_fast] + [0.0] * (order - 2), [0.0] * order, "x", color="k", ms=9, mew=2,
+                   label=f"open-loop poles: integrator z = 1, plant z = {z_fast:.4f}"
+                         + (f", {order - 2} at z = 0 (delays, measurement)" if order > 2 else ""))
+            if order == 2:
+                a.plot([z_plant], [0.0], "o", color="k", ms=8, mfc="none", mew=1.6,
+                       label=f"open-loop zero (plant) z = {z_plant:.4f}")
+            else:
+                a.plot(zeros_plant.real, zeros_plant.imag, "o", color="k", ms=8, mfc="none", mew=1.6,
+                       label="open-loop zeros (plant) z = " + ", ".join(
+                           f"{z.real:.4f}" if abs(z.imag) < 1e-12 else f"{z.real:.3f}{z.imag:+.3f}j"
+                           for z in zeros_plant))
             a.plot([z_slow], [0.0], "x", color="tab:brown", ms=9, mew=2)
             a.plot([z_ctrl], [0.0], "o", color="tab:brown", ms=13, mfc="none", mew=1.6,
                    label=f"cancelled: plant pole z = {z_slow:.4f}, controller zero z = {z_ctrl:.4f}")
