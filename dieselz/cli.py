@@ -302,6 +302,12 @@ def simulate_command(spec_file, period, damping, setpoint_step, load_step, durat
               help="Target damping ratios, 0 < ZETA < 1.")
 @click.option("--load", metavar="START:STOP:N|LIST", default=None,
               help="Fractions of the spec's operating power, along the propeller law.")
+@click.option("--measurement", metavar="LIST", default=None,
+              help="Speed measurements, a comma list of instant, mean (overrides governor.speed_measurement).")
+@click.option("--computation-delay", "computation_delay", metavar="LIST", default=None,
+              help="Computation delays, a comma list of 0, 1, 2 whole firings.")
+@click.option("--injection-delay", "injection_delay", metavar="START:STOP:N|LIST", default=None,
+              help="Injection delays, crank angle in degrees, 0 to 720 (overrides model.injection_delay_deg).")
 @click.option("--format", "fmt", type=click.Choice(["table", "csv", "json"]), default=None,
               help="Output format (default: from --output's suffix; table on a terminal, else csv).")
 @click.option("--output", "-o", type=click.Path(dir_okay=False), default=None, metavar="FILE",
@@ -312,19 +318,23 @@ def simulate_command(spec_file, period, damping, setpoint_step, load_step, durat
               help="Plot margins, overshoot and settling time against the swept axis.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar and no messages on stderr (violations excepted).")
 @debug_option
-def sweep_command(spec_files, period, damping, load, fmt, output, requirements, plot, quiet):
+def sweep_command(spec_files, period, damping, load, measurement, computation_delay, injection_delay,
+                  fmt, output, requirements, plot, quiet):
     """Design the governor at every point of a grid and print one row per point.
 
-    Axes are --period, --damping and --load, each START:STOP:N (N values, linear,
-    inclusive) or a comma list; several axes give every combination. --load L moves the
+    Axes are --period, --damping, --load and --injection-delay, each START:STOP:N (N values,
+    linear, inclusive) or a comma list, and --measurement and --computation-delay, comma
+    lists; several axes give every combination, plants of different order in one batch. --load L moves the
     operating point along the propeller law: power L P0, rpm L^(1/3) rpm0, fuel rate L m_f0,
     rack L^(2/3) rack0, and a rack above 1 makes a row with a reason. The period is each
     point's firing interval unless --period is given (or the spec sets design.period_s).
     Several FILEs are swept one after another into one table (the engine column).
 
-    Columns: engine, [load, rpm, power_kw, fuel_rate_kg_s, rack], damping_ratio, period_s,
+    Columns: engine, [load, rpm, power_kw, fuel_rate_kg_s, rack], [speed_measurement,
+    computation_delay, injection_delay_deg] (when swept), damping_ratio, period_s,
     controller_gain, r0, r1, gain_margin_db, gain_margin_w, phase_margin_deg,
-    phase_margin_w, overshoot_pct, rise_time_s, settling_time_s, closed_loop_stable, status.
+    phase_margin_w, sensitivity_peak, plant_order, overshoot_pct, rise_time_s,
+    settling_time_s, closed_loop_stable, status.
     A point without a design is a row whose status says why (damping_unreachable,
     rack_above_full, ...). Each row equals `dieselz design` at the same inputs.
 
@@ -333,6 +343,7 @@ def sweep_command(spec_files, period, damping, load, fmt, output, requirements, 
     """
     from .sweep import run_sweep
 
-    run_sweep(spec_files, period=period, damping=damping, load=load, fmt=fmt, output=output,
+    run_sweep(spec_files, period=period, damping=damping, load=load, measurement=measurement,
+              computation_delay=computation_delay, injection_delay=injection_delay, fmt=fmt, output=output,
               requires=requirements, plot=plot, quiet=quiet,
               stdout=sys.stdout, stderr=sys.stderr)

@@ -82,6 +82,9 @@ class EngineConstants:
     firing_angle_rad: float            # 2 pi/N (two-stroke), 4 pi/N (four-stroke)
     rack_min: float
     rack_max: float
+    injection_delay_rad: float = 0.0   # crank angle from the pump's sample to the pressure build-up
+    mean_measurement: bool = False     # the governor reads the mean speed over the last interval
+    computation_delay: int = 0         # firings between a measurement and the injection that uses it
 
     @property
     def rpm0(self) -> float:
@@ -101,7 +104,10 @@ def engine_constants(spec) -> EngineConstants:
         inertia_kgm2=e.inertia_kgm2, transmission_efficiency=m.transmission_efficiency,
         propeller_k1_w_s3=m.transmission_efficiency * p0 / omega0**3,
         firing_angle_rad=math.pi * e.stroke / e.cylinders,
-        rack_min=0.0, rack_max=e.rack_max)
+        rack_min=0.0, rack_max=e.rack_max,
+        injection_delay_rad=math.radians(m.injection_delay_deg),
+        mean_measurement=spec.governor.speed_measurement == "mean",
+        computation_delay=int(spec.governor.computation_delay))
 
 
 def engine_derivatives(omega, power_w, rack, k1, c: EngineConstants):
@@ -326,7 +332,13 @@ def _time_event(t_event):
 
 
 def _run_nonlinear(c: EngineConstants, r0, r1, setpoint_rpm, load_step, t_load, t_end, rtol, points):
-    """Crank-synchronous governor on (1)-(5); returns (Trajectory, final state, injected fuel)."""
+    """Crank-synchronous governor on (1)-(5); returns (Trajectory, final state, injected fuel).
+
+    At firing k the governor reads the speed (the instant one, or the crank angle of the last
+    interval over its duration) and computes a rack; the pump takes the rack computed
+    ``computation_delay`` firings earlier; that rack drives the fuel path (1)-(3) from
+    ``injection_delay_rad`` of crank angle after the pump's sample on.
+    """
     from scipy.integrate import solve_ivp
 
     dtheta = c.firing_angle_rad
@@ -341,6 +353,14 @@ def _run_nonlinear(c: EngineConstants, r0, r1, setpoint_rpm, load_step, t_load, 
     rows_theta, rows_y, rows_rack, rows_k1, rows_fire = [], [], [], [], []
     fire_t, fire_n, fire_rack = [], [], []
     injected = 0.0
+    # The injection delay: whole firings and the rest, as a crank angle into the interval.
+    whole = int(math.floor(c.injection_delay_rad / dtheta + 1e-12))
+    rest = c.injection_delay_rad - whole * dtheta
+    if rest < 1e-12 * dtheta:
+        rest = 0.0
+    lag = c.computation_delay + whole        # firings from the computation to the rack in force
+    computed = [c.rack0] * (lag + 2)         # racks computed before t = 0: the steady state
+    t_previous = -dtheta / c.omega0_rad_s    # the firing before t = 0, in equilibrium
 
     def row(theta, state, rack, k1_now, firing):
         rows_theta.append(np.atleast_1d(theta))
@@ -350,41 +370,26 @@ def _run_nonlinear(c: EngineConstants, r0, r1, setpoint_rpm, load_step, t_load, 
         rows_k1.append(np.full(size, k1_now))
         rows_fire.append(np.full(size, firing))
 
-    k = 0
-    while True:
-        theta = k * dtheta
-        if load_pending and y[0] >= t_load:            # a load step exactly at a firing (or t = 0)
-            k1, load_pending = k1_after, False
-        if y[0] >= t_end:
-            row(theta, y, fire_rack[-1] if fire_rack else c.rack0, k1, False)
-            break
-        # The governor at firing k: it reads the speed and sets the rack held until k + 1.
-        n_k = y[1] * RPM_PER_RAD_S
-        rack = c.rack0 + governor.update(setpoint_rpm - n_k)
-        fire_t.append(y[0])
-        fire_n.append(n_k)
-        fire_rack.append(rack)
-        row(theta, y, rack, k1, True)
-        # Integrate to the next firing, split at the time events inside the interval.
-        theta_next = (k + 1) * dtheta
-        grid = theta + dtheta * np.arange(1, points) / points
-        start, stopped = theta, False
+    def piece(theta0, theta1, grid, rack):
+        """Integrate from theta0 to theta1 with ``rack`` in force, splitting at the time
+        events; returns False when the end of the run was reached."""
+        nonlocal y, k1, load_pending, injected
+        start = theta0
         while True:
             events = [_time_event(t_end)] + ([_time_event(t_load)] if load_pending else [])
-            t_eval = np.append(grid[grid > start], theta_next)
-            sol = solve_ivp(_angle_rhs(c, rack, k1), (start, theta_next), y, method="DOP853",
+            t_eval = np.append(grid[(grid > start) & (grid < theta1)], theta1)
+            sol = solve_ivp(_angle_rhs(c, rack, k1), (start, theta1), y, method="DOP853",
                             t_eval=t_eval, events=events, rtol=rtol, atol=atol)
             if sol.status < 0:
                 raise SimulationError(f"the ODE solver failed at t = {y[0]:.6g} s: {sol.message}")
-            if sol.status == 0:                        # reached the next firing
+            if sol.status == 0:                        # reached theta1
                 if sol.t.size > 1:
                     row(sol.t[:-1], sol.y[:, :-1], rack, k1, False)
-                injected += c.pump_kg_rad * rack * (theta_next - start)
+                injected += c.pump_kg_rad * rack * (theta1 - start)
                 y = sol.y[:, -1]
-                break
+                return True
             if np.size(sol.t):                          # (a list, when it is empty)
                 row(sol.t, sol.y, rack, k1, False)
-            # A terminal time event: which one?
             end_hit = sol.t_events[0].size > 0
             which = 0 if end_hit else 1
             theta_e = float(sol.t_events[which][0])
@@ -393,13 +398,49 @@ def _run_nonlinear(c: EngineConstants, r0, r1, setpoint_rpm, load_step, t_load, 
             if end_hit:
                 y[0] = t_end
                 row(theta_e, y, rack, k1, False)
-                stopped = True
-                break
+                return False
             y[0] = t_load
             k1, load_pending = k1_after, False
             row(theta_e, y, rack, k1, False)
             start = theta_e
-        if stopped:
+
+    k = 0
+    while True:
+        theta = k * dtheta
+        if load_pending and y[0] >= t_load:            # a load step exactly at a firing (or t = 0)
+            k1, load_pending = k1_after, False
+        # In force over [theta_k, theta_k + rest): the rack computed at firing k - lag - 1; after it,
+        # the one computed at k - lag.
+        before, after = computed[-lag - 2], computed[-lag - 1]
+        if y[0] >= t_end:
+            row(theta, y, after, k1, False)          # the rack of the last piece
+            break
+        # The governor at firing k: it reads the speed and computes the rack.
+        if c.mean_measurement:
+            n_k = dtheta / (y[0] - t_previous) * RPM_PER_RAD_S
+        else:
+            n_k = y[1] * RPM_PER_RAD_S
+        t_previous = y[0]
+        rack = c.rack0 + governor.update(setpoint_rpm - n_k)
+        computed.append(rack)
+        if len(computed) > lag + 3:
+            del computed[0]
+        before, after = computed[-lag - 2], computed[-lag - 1]
+        fire_t.append(y[0])
+        fire_n.append(n_k)
+        fire_rack.append(rack)
+        first = before if rest > 0.0 else after
+        row(theta, y, first, k1, True)
+        theta_next = (k + 1) * dtheta
+        grid = theta + dtheta * np.arange(1, points) / points
+        if rest > 0.0:
+            going = piece(theta, theta + rest, grid, before)
+            if going:
+                row(theta + rest, y, after, k1, False)
+                going = piece(theta + rest, theta_next, grid, after)
+        else:
+            going = piece(theta, theta_next, grid, after)
+        if not going:
             break
         k += 1
         if k > MAX_FIRINGS:
@@ -439,27 +480,54 @@ def _flow(a, b, lam_fast, lam_slow, x0, v, h):
             + col(h * exp_dd1(fb)) * bv + col(h * h * exp_dd2(fa, fb)) * abv)
 
 
+def _flow_integral(a, b, lam_fast, lam_slow, x0, v, h):
+    """int_0^h x(s) ds of dx/dt = A x + B v (v constant), as ``_flow``: by Sylvester's formula
+    Psi(h) = h E[0, lam_s h] I + h^2 E[0, lam_f h, lam_s h] (A - lam_s I) on x0 and
+    Omega(h) = h^2 E[0, 0, lam_s h] I + h^3 E[0, 0, lam_f h, lam_s h] (A - lam_s I) on B v."""
+    from ._numerics import exp_dd1, exp_dd2, exp_dd3, exp_phi2
+
+    h = np.asarray(h, dtype=float)
+    fa, fb = lam_fast * h, lam_slow * h
+    shifted = a - lam_slow * np.eye(2)
+    ax0 = x0 @ shifted.T
+    bv = v @ b.T
+    abv = bv @ shifted.T
+    col = lambda w: w[:, None]  # noqa: E731
+    return (col(h * exp_dd1(fb)) * x0 + col(h * h * exp_dd2(fa, fb)) * ax0
+            + col(h * h * exp_phi2(fb)) * bv + col(h ** 3 * exp_dd3(fa, fb)) * abv)
+
+
 def linear_prediction(model: LinearModel, r0, r1, period_s, rack0, setpoint_step_rpm,
-                      load_power_step_pu, load_step_time_s, t_query):
+                      load_power_step_pu, load_step_time_s, t_query, delay_s=0.0, mean=False,
+                      computation_delay=0):
     """The linear sampled closed loop of ``dieselz design`` for the same run, exactly.
 
-    The linear plant (``linear_matrices``) is driven by the rack u(k) held over [kT, (k+1)T)
-    (the ZOH of (7)) and by the load step dP_d/P_e0 from ``load_step_time_s`` on; the PI
-    (34) reads the speed at t = kT, with no rack limits. Between breakpoints the solution is
-    exact (``_flow``), so it holds at any time, and at t = kT it equals (24) of the design (a
-    test checks this against ``closedloop.simulate_step``).
+    The linear plant (``linear_matrices``) is driven by the rack and by the load step
+    dP_d/P_e0 from ``load_step_time_s`` on. The PI (34), with no rack limits, reads at t = kT
+    the speed (or, with ``mean``, its mean over [(k-1)T, kT], integrated exactly); the rack it
+    computes at kT is taken by the pump ``computation_delay`` samples later and drives the
+    plant from ``delay_s`` after that on (the injection delay), so over [kT, (k+1)T) the input
+    switches at kT + delta, delta the delay's fraction of a period. Between breakpoints the
+    solution is exact (``_flow``), so it holds at any time, and at t = kT it equals (24) of
+    the design on the same loop (a test checks this against ``closedloop.simulate_step``).
     Returns speed deviation (rpm) and rack at ``t_query``, and the sample times, speed
-    deviations and racks.
+    deviations (at the firings) and the racks the governor computed.
     """
     a, b, _ = linear_matrices(model)
     lam_fast = -1.0 / float(np.ravel(model.t1_s)[0])      # the poles of Gp(s) (6): A's eigenvalues
     lam_slow = -1.0 / float(np.ravel(model.t2_s)[0])
 
     def flow(x, v, h):
-        return _flow(a, b, lam_fast, lam_slow, np.atleast_2d(x), np.atleast_2d(v),
-                     np.atleast_1d(h))
+        return _flow(a, b, lam_fast, lam_slow, np.atleast_2d(x), np.atleast_2d(v), np.atleast_1d(h))[0]
 
+    def area(x, v, h):
+        return _flow_integral(a, b, lam_fast, lam_slow, np.atleast_2d(x), np.atleast_2d(v),
+                              np.atleast_1d(h))[0]
+
+    from .sampling import delay_split
     T = float(period_s)
+    whole, frac = (int(v) if i == 0 else float(v) for i, v in enumerate(delay_split(delay_s, T)))
+    lag = int(computation_delay) + whole
     t_query = np.asarray(t_query, dtype=float)
     t_end = float(t_query.max()) if t_query.size else 0.0
     n_samples = int(math.floor(t_end / T)) + 1
@@ -467,27 +535,39 @@ def linear_prediction(model: LinearModel, r0, r1, period_s, rack0, setpoint_step
     bp_t, bp_x, bp_v = [], [], []
     s_t, s_n, s_rack = [], [], []
     x = np.zeros(2)
+    integral = 0.0                                   # int of the speed deviation over the last period
+    computed = [0.0] * (lag + 2)
     governor = PIGovernor(r0, r1)                               # (34), no limits
     for k in range(n_samples):
         t_k = k * T
         n_k = x[0] * RPM_PER_RAD_S
-        u_k = governor.update(setpoint_step_rpm - n_k)
-        v = np.array([u_k, load_power_step_pu if has_load and t_k >= load_step_time_s else 0.0])
+        y_k = integral / T * RPM_PER_RAD_S if mean else n_k
+        u_k = governor.update(setpoint_step_rpm - y_k)
+        computed.append(u_k)
+        del computed[0]
         s_t.append(t_k)
         s_n.append(n_k)
         s_rack.append(rack0 + u_k)
-        bp_t.append(t_k)
-        bp_x.append(x)
-        bp_v.append(v)
+        # the input's breakpoints inside [t_k, t_k + T): the delayed switch and the load step
+        cuts = [(0.0, computed[-lag - 2] if frac > 0.0 else computed[-lag - 1])]
+        if frac > 0.0:
+            cuts.append((frac * T, computed[-lag - 1]))
+        load = lambda t: load_power_step_pu if has_load and t >= load_step_time_s else 0.0  # noqa: E731
         if has_load and t_k < load_step_time_s < t_k + T:
-            x = flow(x, v, load_step_time_s - t_k)[0]
-            v = np.array([u_k, load_power_step_pu])
-            bp_t.append(load_step_time_s)
+            cuts.append((load_step_time_s - t_k, None))
+        cuts.sort(key=lambda c: c[0])
+        integral = 0.0
+        rack_now = cuts[0][1]
+        for i, (offset, rack) in enumerate(cuts):
+            rack_now = rack_now if rack is None else rack
+            v = np.array([rack_now, load(t_k + offset)])
+            span = (cuts[i + 1][0] if i + 1 < len(cuts) else T) - offset
+            bp_t.append(t_k + offset)
             bp_x.append(x)
             bp_v.append(v)
-            x = flow(x, v, t_k + T - load_step_time_s)[0]
-        else:
-            x = flow(x, v, T)[0]
+            if mean:
+                integral += area(x, v, span)[0]
+            x = flow(x, v, span)
     bp_t = np.array(bp_t)
     j = np.clip(np.searchsorted(bp_t, t_query, side="right") - 1, 0, None)
     xq = _flow(a, b, lam_fast, lam_slow, np.array(bp_x)[j], np.array(bp_v)[j], t_query - bp_t[j])
@@ -557,7 +637,8 @@ def simulate(spec, result=None, *, setpoint_step_rpm=0.0, load_step=0.0, load_st
     load_pu = load_step * c.transmission_efficiency
     lin_n, lin_rack, s_t, s_n, s_rack = linear_prediction(
         result.model, r0, r1, period, c.rack0, float(setpoint_step_rpm), load_pu,
-        float(load_step_time_s), traj.time_s)
+        float(load_step_time_s), traj.time_s, delay_s=c.injection_delay_rad / c.omega0_rad_s,
+        mean=c.mean_measurement, computation_delay=c.computation_delay)
     lin_n = lin_n + c.rpm0
     s_n = s_n + c.rpm0
     t_dist = float(load_step_time_s) if load_step else 0.0

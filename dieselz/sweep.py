@@ -70,7 +70,8 @@ class Axis:
         """The axis values at integer positions ``index``: exactly numpy.linspace's."""
         i = np.asarray(index, dtype=np.int64)
         if self.listed is not None:
-            return np.asarray(self.listed, dtype=float)[i]
+            kind = str if self.listed and isinstance(self.listed[0], str) else float
+            return np.asarray(self.listed, dtype=kind)[i]
         delta = self.stop - self.start
         div = self.count - 1
         y = i.astype(float)
@@ -92,10 +93,15 @@ class Axis:
 # option -> (column, (lower, lower_open), (upper, upper_open)); None: unbounded
 _AXES = {
     "--load": ("load", (0.0, True), None),
+    "--measurement": ("speed_measurement", None, None),
+    "--computation-delay": ("computation_delay", (0.0, False), (2.0, False)),
+    "--injection-delay": ("injection_delay_deg", (0.0, False), (720.0, False)),
     "--damping": ("damping_ratio", (0.0, True), (1.0, True)),
     "--period": ("period_s", (0.0, True), None),
 }
 AXIS_ORDER = tuple(_AXES)      # the grid's order: load outermost, period fastest
+_TEXT_AXES = {"--measurement": ("instant", "mean")}     # listed values only, from these
+_INTEGER_AXES = ("--computation-delay",)                 # listed whole numbers only
 
 
 def _number(option, what, text):
@@ -128,6 +134,17 @@ def parse_axis(option: str, text: str) -> Axis:
     text = text.strip()
     if not text:
         raise SpecError([f"{option}: empty (expected START:STOP:N or a comma list of values)"])
+    if option in _TEXT_AXES or option in _INTEGER_AXES:
+        items = [item.strip() for item in text.split(",")]
+        for k, item in enumerate(items, 1):
+            if option in _TEXT_AXES and item not in _TEXT_AXES[option]:
+                raise SpecError([f"{option}: value {k} of {len(items)} must be one of "
+                                 f"{', '.join(_TEXT_AXES[option])} (got {item!r})"])
+            if option in _INTEGER_AXES and item not in ("0", "1", "2"):
+                raise SpecError([f"{option}: value {k} of {len(items)} must be 0, 1 or 2 whole firings "
+                                 f"(got {item!r})"])
+        values = tuple(items) if option in _TEXT_AXES else tuple(float(v) for v in items)
+        return Axis(option=option, column=column, count=len(values), listed=values)
     if ":" in text:
         parts = text.split(":")
         if len(parts) != 3:
@@ -170,6 +187,11 @@ _LOAD_COLUMNS = (
     Column("fuel_rate_kg_s", "number", "fuel rate at this load: L m_f0"),
     Column("rack", "number", "fuel rack at this load: L^(2/3) rack0 (fraction of full travel)"),
 )
+_LOOP_COLUMNS = {
+    "speed_measurement": Column("speed_measurement", "text", "the governor's speed measurement: instant or mean"),
+    "computation_delay": Column("computation_delay", "number", "whole firings between a measurement and its injection"),
+    "injection_delay_deg": Column("injection_delay_deg", "number", "injection delay, crank angle (deg)"),
+}
 _RESULT_COLUMNS = (
     Column("damping_ratio", "number", "target damping ratio of the dominant closed-loop pair"),
     Column("period_s", "number", "sampling period (the firing interval unless --period or the spec sets one)"),
@@ -180,6 +202,8 @@ _RESULT_COLUMNS = (
     Column("gain_margin_w", "number", "w-plane frequency of the gain margin (inf: the Nyquist point)"),
     Column("phase_margin_deg", "number", "phase margin"),
     Column("phase_margin_w", "number", "w-plane frequency of the phase margin"),
+    Column("sensitivity_peak", "number", "Ms = max |1/(1 + Gc G)| on the unit circle"),
+    Column("plant_order", "number", "order n of the sampled plant B(z)/A(z) of the loop"),
     Column("overshoot_pct", "number", "overshoot of the sampled unit set-point step"),
     Column("rise_time_s", "number", "10 % to 90 % rise time of the step"),
     Column("settling_time_s", "number", "time after which the step stays within 2 % of final"),
@@ -199,10 +223,12 @@ class Sweep:
     axes: tuple[Axis, ...]          # in AXIS_ORDER
 
     @classmethod
-    def from_options(cls, specs, period=None, damping=None, load=None) -> "Sweep":
+    def from_options(cls, specs, period=None, damping=None, load=None, measurement=None,
+                     computation_delay=None, injection_delay=None) -> "Sweep":
         """Build from the CLI's axis strings (None: not swept). Raises SpecError."""
-        given = {"--load": load, "--damping": damping, "--period": period}
-        axes = tuple(parse_axis(opt, text) for opt, text in given.items() if text is not None)
+        given = {"--load": load, "--measurement": measurement, "--computation-delay": computation_delay,
+                 "--injection-delay": injection_delay, "--damping": damping, "--period": period}
+        axes = tuple(parse_axis(opt, given[opt]) for opt in AXIS_ORDER if given[opt] is not None)
         points = math.prod(a.count for a in axes)
         if points > MAX_POINTS:
             raise SpecError([f"{' '.join(a.option for a in axes)}: the grid has {points:.3g} points "
@@ -215,7 +241,8 @@ class Sweep:
     @property
     def columns(self) -> tuple[Column, ...]:
         load = _LOAD_COLUMNS if self.axis("load") else ()
-        return (_ENGINE_COLUMN,) + load + _RESULT_COLUMNS
+        loop = tuple(col for name, col in _LOOP_COLUMNS.items() if self.axis(name))
+        return (_ENGINE_COLUMN,) + load + loop + _RESULT_COLUMNS
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -255,10 +282,17 @@ def design_chunk(spec: Spec, values: dict, count: int) -> dict[str, np.ndarray]:
         rpm, power, fuel, rack = e.rpm, e.power_kw, e.fuel_rate_kg_s, e.rack
     zeta = values.get("damping_ratio", d.damping_ratio)
     period = values.get("period_s", math.nan if d.period_s is None else d.period_s)
+    g = spec.governor
+    for name in _LOOP_COLUMNS:
+        if name in values:
+            out[name] = values[name]
     res = design_points(
         cylinders=e.cylinders, stroke=e.stroke, rpm=rpm, power_kw=power, fuel_rate_kg_s=fuel,
         rack=rack, inertia_kgm2=e.inertia_kgm2, transmission_efficiency=m.transmission_efficiency,
-        pressure_buildup_deg=m.pressure_buildup_deg, damping_ratio=zeta, period_s=period)
+        pressure_buildup_deg=m.pressure_buildup_deg, damping_ratio=zeta, period_s=period,
+        injection_delay_deg=values.get("injection_delay_deg", m.injection_delay_deg),
+        speed_measurement=values.get("speed_measurement", g.speed_measurement),
+        computation_delay=values.get("computation_delay", g.computation_delay))
     status = np.broadcast_to(res.status, (count,))
     if load is not None:
         status = np.where(np.asarray(rack) > FULL_RACK, "rack_above_full", status)
@@ -277,6 +311,8 @@ def design_chunk(spec: Spec, values: dict, count: int) -> dict[str, np.ndarray]:
     out["gain_margin_w"] = designed(mg.gain_margin_w)
     out["phase_margin_deg"] = designed(mg.phase_margin_deg)
     out["phase_margin_w"] = designed(mg.phase_margin_w)
+    out["sensitivity_peak"] = designed(mg.sensitivity_peak)
+    out["plant_order"] = np.broadcast_to(res.plant.order.astype(float), (count,))
     out["overshoot_pct"] = designed(st.overshoot_pct)
     out["rise_time_s"] = designed(st.rise_time_s)
     out["settling_time_s"] = designed(st.settling_time_s)
@@ -609,7 +645,8 @@ class Progress:
 
 # ---------------------------------------------------------------------------- the command
 
-def run_sweep(spec_paths, *, period=None, damping=None, load=None, fmt=None, output=None,
+def run_sweep(spec_paths, *, period=None, damping=None, load=None, measurement=None,
+              computation_delay=None, injection_delay=None, fmt=None, output=None,
               requires=(), plot=None, quiet=False, stdout: TextIO, stderr: TextIO,
               chunk_points: int = CHUNK_POINTS) -> int:
     """The body of ``dieselz sweep``: load, sweep, stream the rows, check, plot.
@@ -623,7 +660,8 @@ def run_sweep(spec_paths, *, period=None, damping=None, load=None, fmt=None, out
     from .spec import load_spec
 
     specs = [load_spec(p) for p in spec_paths]
-    sweep = Sweep.from_options(specs, period=period, damping=damping, load=load)
+    sweep = Sweep.from_options(specs, period=period, damping=damping, load=load, measurement=measurement,
+                               computation_delay=computation_delay, injection_delay=injection_delay)
     requirements = [parse_requirement(r, sweep.columns) for r in requires]
     try:
         terminal = stdout.isatty()

@@ -115,6 +115,14 @@ def plot_step(d, path) -> Path:
         ax.plot(t, x, color=_SAMPLES, lw=1.2, drawstyle="steps-post", marker="o", ms=_marker_size(n, 4.5),
                 label="sampled speed x(k), held")
         top = max(float(np.max(x_fine)), final * (1 + BAND))
+        paper = d.paper_design_on_loop
+        if paper is not None:
+            # the controller of the paper's ideal loop on this loop: why the redesign matters
+            x_paper = intersample_step(d.model, d.plant, paper.loop, t_fine)
+            zeta_p, os_p = _first(paper.loop.damping_ratio), _first(paper.step.overshoot_pct)
+            ax.plot(t_fine, x_paper, color="0.25", lw=1.3, ls="--", zorder=2,
+                    label=f"the paper's design on this loop: ζ = {zeta_p:.3g}, overshoot {os_p:.3g} %")
+            top = max(top, float(np.nanmax(x_paper)))
         ax.set_ylim(min(0.0, float(np.min(x_fine))) - 0.03 * top, 1.22 * top)
         if math.isfinite(overshoot) and overshoot > 0.0 and math.isfinite(t_peak):
             peak = final * (1.0 + overshoot / 100.0)
@@ -143,10 +151,16 @@ def plot_step(d, path) -> Path:
 
         ax_u.plot(t, u, color=_RACK, lw=1.4, drawstyle="steps-post", marker="o", ms=_marker_size(n, 3.5),
                   label="rack command u(k), held by the ZOH")
+        u_all = u
+        if paper is not None:
+            u_paper = simulate_step(paper.loop, n)[1]
+            u_all = np.concatenate([u, u_paper])
+            ax_u.plot(t, u_paper, color="0.25", lw=1.0, ls="--", drawstyle="steps-post",
+                      label="rack, the paper's design on this loop")
         if math.isfinite(ks) and ks != 0.0:
             ax_u.axhline(final / ks, color=_RACK, lw=1.0, ls="--",
                          label=f"steady state (1 rpm)/Ks = {final / ks:.4g}")
-        u_lo, u_hi = min(float(np.min(u)), 0.0), max(float(np.max(u)), 0.0)
+        u_lo, u_hi = min(float(np.min(u_all)), 0.0), max(float(np.max(u_all)), 0.0)
         pad = 0.12 * (u_hi - u_lo) or 1.0
         ax_u.set_ylim(u_lo - (pad if u_lo < 0.0 else 0.0), u_hi + pad)
         if u_lo < 0.0:
@@ -219,6 +233,16 @@ def plot_bode(d, path) -> Path:
         else:
             ax_p.plot([], [], " ", label="PM = ∞ (the gain never crosses 0 dB)")
 
+        ms, ms_w = _first(m.sensitivity_peak), _first(m.sensitivity_peak_w)
+        if math.isfinite(ms) and math.isfinite(ms_w) and W_MIN <= ms_w <= W_MAX:
+            l_ms = open_loop_at_w(num, den, np.array([[ms_w]]))[0, 0]
+            ax_m.plot([ms_w], [20.0 * math.log10(abs(l_ms))], "*", color="tab:orange", ms=11, zorder=5,
+                      label=f"Ms = max|1/(1 + Gc G)| = {ms:.3f} ({20 * math.log10(ms):.2f} dB) "
+                            f"at {_margin_w_label(ms_w, T)}")
+            ax_m.axvline(ms_w, color="tab:orange", lw=0.9, ls=":")
+        elif math.isfinite(ms):
+            ax_m.plot([], [], " ", label=f"Ms = max|1/(1 + Gc G)| = {ms:.3f} at "
+                                         f"{'w = ∞ (Nyquist)' if ms_w == math.inf else _margin_w_label(ms_w, T)}")
         lo = 45.0 * math.floor(min(float(np.min(phase)), -180.0) / 45.0 - 0.2)
         hi = 45.0 * math.ceil(max(float(np.max(phase)), -180.0 + (pm if math.isfinite(pm) else 0.0)) / 45.0 + 0.2)
         ax_p.set_ylim(lo, hi)

@@ -33,16 +33,29 @@ AXIS_LABELS = {
     "period_s": ("sampling period T (s)", "T = {:.4g} s"),
     "damping_ratio": ("target damping ratio ζ", "ζ = {:.3g}"),
     "load": ("load L (fraction of the spec's operating power, propeller law)", "L = {:.3g}"),
+    "speed_measurement": ("speed measurement", "{} speed"),
+    "computation_delay": ("computation delay (firings)", "delay {:g} firing(s)"),
+    "injection_delay_deg": ("injection delay (deg crank angle)", "injection {:.3g}°"),
 }
+
+
+def _is_text(table, name) -> bool:
+    return np.asarray(table.columns[name]).dtype.kind in "USO"
+
+
+def _label(name, value):
+    fmt = AXIS_LABELS[name][1]
+    return fmt.format(value if isinstance(value, str) else float(value))
 
 
 def _x_axis(table) -> str:
     """The swept axis with the most values (the innermost on a tie; period if none is swept)."""
-    if not table.axes:
+    numeric = [name for name in table.axes if not _is_text(table, name)]
+    if not numeric:
         return "period_s"
-    counts = [np.unique(table.columns[name]).size for name in table.axes]
+    counts = [np.unique(table.columns[name]).size for name in numeric]
     best = max(counts)
-    return [name for name, n in zip(table.axes, counts) if n == best][-1]
+    return [name for name, n in zip(numeric, counts) if n == best][-1]
 
 
 def _groups(table, x_name):
@@ -54,14 +67,15 @@ def _groups(table, x_name):
         return []
     several_engines = len(set(table.engines)) > 1
     code = np.zeros(engines.size, dtype=np.int64)
-    for part in [engines] + [np.asarray(cols[k], dtype=float) for k in keys]:
+    for part in [engines] + [np.asarray(cols[k]).astype(str) if _is_text(table, k)
+                             else np.asarray(cols[k], dtype=float) for k in keys]:
         values, index = np.unique(part, return_inverse=True)
         code = code * values.size + index.ravel()
     distinct, first = np.unique(code, return_index=True)
     groups = []
     for c, i in sorted(zip(distinct.tolist(), first.tolist()), key=lambda ci: ci[1]):
         bits = [str(engines[i])] if several_engines else []
-        bits += [AXIS_LABELS[k][1].format(float(cols[k][i])) for k in keys]
+        bits += [_label(k, cols[k][i]) for k in keys]
         groups.append((", ".join(bits), code == c))
     return groups
 
