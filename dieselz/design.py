@@ -440,7 +440,13 @@ def design_controller(plant: SampledPlant, damping_ratio) -> Controller:
     target = np.concatenate([pair, others, z_slow[..., None] + 0j, origin], axis=-1)
     _, _, singular, S, rhs = solve_diophantine(plant.a, b, poly_from_roots(target))
     status = np.full(batch, "ok", dtype="<U24")
-    status = np.where(singular | singular_int, "sylvester_singular", status)
+    if n == 2:
+        status = np.where(singular | singular_int, "sylvester_singular", status)
+    # For n > 2 the controller is (30) as designed and the Diophantine only its cross-check:
+    # with the delays' poles at z = 0 a plant zero near the origin makes (17) ill-conditioned
+    # (cond ~ 1e12 on a high-speed engine with 100 deg of injection delay) though the design
+    # is sound, so the point is not refused for it; the cross-check is reported as missing
+    # (NaN) and the closed loop is verified by its eigenvalues as every design is.
     status = np.where(~reachable, "damping_unreachable", status)
     status = np.where(degenerate, "degenerate_plant", status)
     bad = status != "ok"

@@ -291,8 +291,12 @@ def to_markdown(rep: dict) -> str:
     lines += ["  | " + " | ".join(f"{v:.6g}" for v in S[k]) + f" | {rhs[k]:.6g} |" for k in range(len(S))]
     lines += [
         "",
-        f"  the paper's way (p1 = −1 imposed, z3 unknown) returns r0 = {c['diophantine']['r'][0]:.6g},"
-        f" r1 = {c['diophantine']['r'][1]:.6g} and z3 = {c['diophantine']['z3']:.6g} (the cancelled slow pole)",
+        (f"  the paper's way (p1 = −1 imposed, z3 unknown) returns r0 = {c['diophantine']['r'][0]:.6g},"
+         f" r1 = {c['diophantine']['r'][1]:.6g} and z3 = {c['diophantine']['z3']:.6g} (the cancelled slow pole)"
+         if c["diophantine"]["z3"] is not None else
+         "  the system is singular to working precision (a plant zero near a plant pole, here the delays' "
+         "poles at z = 0): no Diophantine cross-check; the controller is (30) as designed and its closed "
+         "loop is verified by its eigenvalues"),
         "",
         "## Closed loop (24), (25)",
         "",

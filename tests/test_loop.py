@@ -1,0 +1,413 @@
+"""The governor loop as real governors see it: injection delay, mean-speed measurement and
+computation delay (issue "The governor loop as real governors see it").
+
+Every reference is built here, independently of dieselz.sampling: the continuous plant
+Gp(s) of (6) in another realisation, augmented with the integral of the speed, discretised
+by scipy's matrix exponential over the two parts of each interval, with shift registers for
+the delays, and turned into a transfer function by numpy; brute-force root loci and dense
+frequency grids; python-control as an oracle for the closed loop; the nonlinear engine
+against the linear prediction.
+"""
+
+import dataclasses
+import itertools
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from numpy.testing import assert_allclose
+from scipy.linalg import expm
+
+from dieselz.cli import main
+from dieselz.closedloop import simulate_step
+from dieselz.design import damping_of
+from dieselz.errors import SpecError
+from dieselz.pipeline import design, design_points
+from dieselz.sampling import discretise
+from dieselz.simulate import simulate
+from dieselz.spec import load_spec, parse_spec
+
+ROOT = Path(__file__).resolve().parents[1]
+ENGINES = sorted((ROOT / "engines").glob("*.toml"))
+SPEC = ROOT / "engines" / "5rta58.toml"
+OPTIONS = list(itertools.product(("instant", "mean"), (0, 1, 2), (0.0, 30.0)))
+
+
+def loop_spec(path, measurement="instant", delay=0, injection_deg=0.0, **design):
+    s = load_spec(path).with_overrides(speed_measurement=measurement, computation_delay=delay, **design)
+    return dataclasses.replace(s, model=dataclasses.replace(s.model, injection_delay_deg=injection_deg))
+
+
+# --- an independent discretisation -------------------------------------------------------
+
+
+def reference_plant(ks, t1, t2, T, tau, mean, d):
+    """(num, den) of the loop's plant from an augmented continuous system and expm.
+
+    State [x1, x2, q]: Gp(s) in controllable canonical form and q' = y, the integral of the
+    speed since the last sample. One interval is two matrix exponentials (the input switches
+    at delta); the delayed inputs are a shift register; the mean is q(kT)/T. Non-minimal:
+    compared by its frequency response, which is what G(z) is.
+    """
+    A = np.array([[0.0, 1.0], [-1.0 / (t1 * t2), -(t1 + t2) / (t1 * t2)]])
+    B = np.array([0.0, 1.0])
+    C = np.array([ks / (t1 * t2), 0.0])
+    lag = int(np.floor(tau / T + 1e-12))
+    delta = tau - lag * T
+    if delta < 1e-9 * T:
+        delta = 0.0
+
+    def step(h):
+        m = np.zeros((4, 4))
+        m[:2, :2], m[:2, 3], m[2, :2] = A, B, C
+        e = expm(m * h)
+        return e[:3, :3], e[:3, 3]
+
+    f1, g1 = step(delta)
+    f2, g2 = step(T - delta)
+    L = lag + d + 2                          # register holds u(k-1) .. u(k-L)
+    n = 3 + L
+    Ad, Bd = np.zeros((n, n)), np.zeros(n)
+    reset = np.diag([1.0, 1.0, 0.0])         # q restarts at every sample
+    Ad[:3, :3] = f2 @ f1 @ reset
+    for vec, j in ((f2 @ g1, lag + d + 1), (g2, lag + d)):      # u(k-j) on each part
+        if j == 0:
+            Bd[:3] += vec
+        else:
+            Ad[:3, 3 + j - 1] += vec
+    Bd[3] = 1.0
+    for j in range(1, L):
+        Ad[3 + j, 3 + j - 1] = 1.0
+    Cd = np.zeros(n)
+    if mean:
+        Cd[2] = 1.0 / T
+    else:
+        Cd[:2] = C
+    den = np.poly(Ad)
+    num = np.poly(Ad - np.outer(Bd, Cd)) - den
+    return num, den
+
+
+Z_PROBE = np.array([0.3 + 0.8j, -0.5 + 0.2j, 1.5, 0.9j, 2.0 - 1.0j, -0.95, 0.999 + 0.01j])
+
+
+@pytest.mark.parametrize("path", [SPEC, ROOT / "engines" / "w6l32.toml", ROOT / "engines" / "16v4000m90.toml"],
+                         ids=lambda p: p.stem)
+@pytest.mark.parametrize("period_factor", [0.4, 1.0, 3.0])
+@pytest.mark.parametrize("measurement,delay,injection_deg", OPTIONS + [("mean", 1, 200.0)])
+def test_plant_equals_the_augmented_continuous_system(path, period_factor, measurement, delay, injection_deg):
+    """G(z) (and the speed path over the same A(z)) against the independent discretisation to 1e-9."""
+    d = design(loop_spec(path))
+    T = float(d.firing_interval_s[0]) * period_factor
+    m = d.model
+    ks, t1, t2 = float(m.gain_rpm_per_rack[0]), float(m.t1_s[0]), float(m.t2_s[0])
+    tau = np.deg2rad(injection_deg) / float(m.omega_rad_s[0])
+    p = discretise(ks, t1, t2, T, tau, measurement == "mean", delay)
+    n = int(p.order)
+    for numerator, mean in ((p.b, measurement == "mean"), (p.b_speed, False)):
+        got = np.polyval(numerator[:n], Z_PROBE) / np.polyval(p.a[: n + 1], Z_PROBE)
+        num, den = reference_plant(ks, t1, t2, T, tau, mean, delay)
+        want = np.polyval(num, Z_PROBE) / np.polyval(den, Z_PROBE)
+        assert_allclose(got, want, rtol=1e-9)
+    # minimal: the stated order, and no zero of B(z) on a pole of A(z)
+    lag, frac = int(p.delay_samples), float(p.delay_fraction)
+    assert n == 2 + lag + delay + (frac > 0) + (measurement == "mean")
+    zeros = np.roots(np.trim_zeros(p.b[:n], "f"))
+    poles = np.roots(p.a[: n + 1])
+    assert np.min(np.abs(zeros[:, None] - poles[None, :])) > 1e-6
+
+
+def test_ideal_loop_is_the_paper_plant_bit_for_bit():
+    """No delay and the instant measurement: the paper's second-order (12), not merely close."""
+    d = design(load_spec(SPEC))
+    assert d.plant.b.shape == (1, 2) and d.plant.a.shape == (1, 3)
+    assert int(d.plant.order[0]) == 2 and d.paper_design_on_loop is None
+
+
+def test_paper_keys_of_every_report_are_unchanged(tmp_path):
+    """report.json's paper keys for every shipped spec are byte-identical (as JSON values) to
+    those dieselz wrote before the loop was generalised (tests/data, from commit ae93e02)."""
+    golden = json.loads((ROOT / "tests" / "data" / "paper_keys_before_the_loop.json").read_text())
+    runner = CliRunner()
+    for name, case in golden.items():
+        res = runner.invoke(main, ["design", str(ROOT / case["spec"]), *case["args"], "--json", "--no-plots",
+                                   "--out", str(tmp_path / name)])
+        assert res.exit_code == 0, res.output
+        rep = json.loads(res.stdout)
+        for section, fields in case["report"].items():
+            for key, value in fields.items():
+                assert rep[section][key] == value, f"{name}: {section}.{key}"
+
+
+# --- the design on the loop -------------------------------------------------------------
+
+
+def dominant(poles, z_slow):
+    """The slowest closed-loop mode other than the cancelled pole."""
+    rest = poles[np.argsort(np.abs(poles - z_slow))[1:]]
+    return rest[np.argmax(np.abs(rest))]
+
+
+@pytest.mark.parametrize("path", ENGINES, ids=lambda p: p.stem)
+@pytest.mark.parametrize("measurement,delay,injection_deg", OPTIONS)
+def test_dominant_pair_at_the_target_damping_and_first_reached(path, measurement, delay, injection_deg):
+    """The closed loop at Kc (eigenvalues of the reported polynomials, by numpy) has its
+    dominant pair at the target zeta to 1e-9, is stable, and no smaller gain has a
+    dominant complex pair with zeta <= target (a brute-force locus of 400 gains)."""
+    d = design(loop_spec(path, measurement, delay, injection_deg))
+    n = int(d.plant.order[0])
+    a, b = d.plant.a[0, : n + 1], d.plant.b[0, :n]
+    r, p = d.controller.r[0], d.controller.p[0]
+    poles = np.roots(np.polyadd(np.convolve(p, a), np.convolve(r, b)))
+    assert np.all(np.abs(poles) < 1.0)
+    z_slow = float(d.plant.poles[0, 1])
+    z = dominant(poles, z_slow)
+    assert abs(z.imag) > 0
+    assert abs(float(damping_of(z)) - 0.7) < 1e-9
+    assert abs(float(d.loop.damping_ratio[0]) - 0.7) < 1e-9
+    kc = float(d.controller.gain[0])
+    for k in np.linspace(0.0, kc, 401)[1:-1]:
+        c = np.polyadd(np.convolve([1.0, -1.0], a), k * np.convolve([1.0, -z_slow], b))
+        zk = dominant(np.roots(c), z_slow)
+        if abs(zk.imag) > 1e-9 * abs(zk):
+            assert float(damping_of(zk)) > 0.7 - 1e-9, f"K = {k} already has zeta {damping_of(zk)}"
+
+
+def test_a_long_delay_on_a_high_speed_engine_is_designed():
+    """16V4000 M90 (3.8 ms firing interval), 100 deg of injection delay, mean speed and one
+    firing: order 7, (17) ill-conditioned by a plant zero near the delays' poles at z = 0;
+    the design stands on (30) and its verified closed loop, with no Diophantine cross-check."""
+    d = design(loop_spec(ROOT / "engines" / "16v4000m90.toml", "mean", 1, 100.0))
+    assert int(d.plant.order[0]) == 7 and str(d.status[0]) == "ok"
+    assert abs(float(d.loop.damping_ratio[0]) - 0.7) < 1e-9 and bool(d.loop.stable[0])
+    assert np.isnan(d.controller.diophantine_z3[0])
+
+
+def test_the_fast_pair_from_the_delays_is_not_the_dominant_pair():
+    """Mean speed + two firings of delay: a pair from the poles at z = 0 turns complex and
+    crosses zeta = 0.7 at a gain below Kc; the design passes it over (its pair is slower)."""
+    d = design(loop_spec(SPEC, "mean", 2))
+    n = int(d.plant.order[0])
+    a, b = d.plant.a[0, : n + 1], d.plant.b[0, :n]
+    z_slow = float(d.plant.poles[0, 1])
+    kc = float(d.controller.gain[0])
+    crossed_early = False
+    for k in np.linspace(0.0, kc, 801)[1:-1]:
+        roots = np.roots(np.polyadd(np.convolve([1.0, -1.0], a), k * np.convolve([1.0, -z_slow], b)))
+        fast = roots[(np.abs(roots.imag) > 1e-9) & (np.abs(roots) < 0.5)]
+        if fast.size and np.any(damping_of(fast) < 0.7):
+            crossed_early = True
+    assert crossed_early
+    assert abs(float(d.loop.damping_ratio[0]) - 0.7) < 1e-9
+
+
+def test_closed_loop_against_python_control():
+    """python-control as the oracle: its feedback() of the reported controller and plant has
+    the reported poles; its margins agree with ours."""
+    control = pytest.importorskip("control")
+    for measurement, delay, inj in [("instant", 1, 0.0), ("mean", 0, 0.0), ("mean", 1, 30.0)]:
+        d = design(loop_spec(SPEC, measurement, delay, inj))
+        n = int(d.plant.order[0])
+        T = float(d.period_s[0])
+        g = control.tf(d.plant.b[0, :n], d.plant.a[0, : n + 1], T)
+        c = control.tf(d.controller.r[0], d.controller.p[0], T)
+        cl = control.feedback(c * g, 1)
+        assert_allclose(np.sort_complex(control.poles(cl)), np.sort_complex(d.loop.poles[0]), rtol=1e-8, atol=1e-10)
+        gm, pm, _, _ = control.margin(c * g)
+        assert_allclose(20 * np.log10(gm), d.margins.gain_margin_db[0], rtol=1e-6)
+        assert_allclose(pm, d.margins.phase_margin_deg[0], rtol=1e-6)
+
+
+@pytest.mark.parametrize("measurement,delay,injection_deg", OPTIONS)
+def test_sensitivity_peak_against_a_dense_grid(measurement, delay, injection_deg):
+    """Ms and its frequency against 400,001 points of the unit circle: the grid never exceeds
+    Ms and comes within 1e-6 of it next to the reported frequency."""
+    for ev_of in (lambda d: d, lambda d: d.paper_design_on_loop):
+        d = design(loop_spec(SPEC, measurement, delay, injection_deg))
+        ev = ev_of(d)
+        if ev is None:
+            continue
+        n = int(d.plant.order[0])
+        T = float(d.period_s[0])
+        omega = np.linspace(0.0, np.pi / T, 400_001)
+        z = np.exp(1j * omega[1:] * T)                  # omega = 0 is the integrator's pole
+        L = (np.polyval(ev.controller.r[0], z) * np.polyval(d.plant.b[0, :n], z)
+             / (np.polyval(ev.controller.p[0], z) * np.polyval(d.plant.a[0, : n + 1], z)))
+        s = np.abs(1.0 / (1.0 + L))
+        ms = float(ev.margins.sensitivity_peak[0])
+        assert s.max() <= ms * (1 + 1e-12)
+        assert s.max() >= ms * (1 - 1e-6)
+        assert_allclose(omega[1:][np.argmax(s)], ev.margins.sensitivity_peak_rad_s[0], rtol=1e-3)
+
+
+def test_paper_design_on_the_loop_is_the_ideal_controller_there():
+    """paper_design_on_loop: the controller of the ideal spec, closed here around the
+    independently discretised true plant, has the reported damping and stability."""
+    ideal = design(load_spec(SPEC))
+    cases = {("instant", 1): (0.39, 2.1), ("mean", 0): (0.53, 1.7), ("mean", 1): (0.27, 2.6)}
+    for (measurement, delay), (zeta_issue, ms_issue) in cases.items():
+        d = design(loop_spec(SPEC, measurement, delay))
+        paper = d.paper_design_on_loop
+        assert_allclose(paper.controller.r[0], ideal.controller.r[0], rtol=0, atol=0)
+        m = d.model
+        num, den = reference_plant(float(m.gain_rpm_per_rack[0]), float(m.t1_s[0]), float(m.t2_s[0]),
+                                   float(d.period_s[0]), 0.0, measurement == "mean", delay)
+        poles = np.roots(np.polyadd(np.convolve(ideal.controller.p[0], den),
+                                    np.convolve(ideal.controller.r[0], num)))
+        poles = poles[np.abs(poles) > 1e-6]      # the reference's non-minimal poles at the origin
+        z_slow = float(d.plant.poles[0, 1])
+        zeta = float(damping_of(dominant(poles, z_slow)))
+        assert_allclose(paper.loop.damping_ratio[0], zeta, rtol=1e-8)
+        # the figures the issue measured, to their printed digits
+        assert abs(zeta - zeta_issue) < 0.01
+        assert abs(float(paper.margins.sensitivity_peak[0]) - ms_issue) < 0.05
+        assert bool(paper.loop.stable[0])
+    both = design(loop_spec(SPEC, "mean", 1))
+    assert 40.0 < float(both.paper_design_on_loop.step.overshoot_pct[0]) < 45.0
+    assert 4.0 < float(both.step.overshoot_pct[0]) < 5.0
+
+
+def test_batch_of_mixed_orders_equals_each_point_alone():
+    """One vectorised call over plants of orders 2 to 6 equals each point designed alone."""
+    e = load_spec(SPEC).engine
+    meas = np.array(["instant", "mean"] * 6)
+    delay = np.repeat([0, 1, 2], 4)
+    inj = np.tile([0.0, 0.0, 30.0, 30.0], 3)
+    common = dict(cylinders=e.cylinders, stroke=e.stroke, rpm=e.rpm, power_kw=e.power_kw,
+                  fuel_rate_kg_s=e.fuel_rate_kg_s, rack=e.rack, inertia_kgm2=e.inertia_kgm2)
+    batch = design_points(**common, speed_measurement=meas, computation_delay=delay, injection_delay_deg=inj)
+    assert set(batch.plant.order.tolist()) == {2, 3, 4, 5, 6}
+    for i in range(meas.size):
+        alone = design_points(**common, speed_measurement=meas[i], computation_delay=delay[i],
+                              injection_delay_deg=inj[i])
+        for field in ("gain", "zero"):
+            assert_allclose(getattr(batch.controller, field)[i], getattr(alone.controller, field)[0], rtol=1e-12)
+        n = int(alone.plant.order[0])
+        assert_allclose(batch.loop.poles[i, : n + 1], alone.loop.poles[0], rtol=1e-10)
+        for field in ("gain_margin_db", "phase_margin_deg", "sensitivity_peak"):
+            assert_allclose(getattr(batch.margins, field)[i], getattr(alone.margins, field)[0], rtol=1e-12)
+        assert_allclose(batch.step.overshoot_pct[i], alone.step.overshoot_pct[0], rtol=1e-12)
+
+
+# --- the nonlinear engine follows the options ---------------------------------------------
+
+
+@pytest.mark.parametrize("path", ENGINES, ids=lambda p: p.stem)
+def test_small_step_agrees_with_the_linear_prediction_for_every_option(path):
+    """A set-point step of 0.1 % of the speed on the nonlinear engine, for every combination
+    of the options: within 0.25 % of the step of the linear prediction, which at the samples
+    is the design's own closed loop (24) on the same loop."""
+    for measurement, delay, inj in OPTIONS:
+        s = loop_spec(path, measurement, delay, inj)
+        d = design(s)
+        step = 1e-3 * s.engine.rpm
+        sim = simulate(s, d, setpoint_step_rpm=step, duration_s=3.0)
+        assert sim.max_linear_difference_pct < 0.25, (measurement, delay, inj)
+        assert sim.time_at_rack_limit_s == 0.0
+        x, u = simulate_step(d.loop, sim.linear_sample_time_s.size)
+        assert_allclose(sim.linear_sample_speed_rpm - s.engine.rpm, step * x, atol=1e-9 * step)
+        assert_allclose(sim.linear_sample_rack - s.engine.rack, step * u, atol=1e-12)
+
+
+def test_nonlinear_mean_measurement_is_the_crank_angle_over_the_interval():
+    """The governor's reading at firing k is the firing angle over t_k - t_{k-1}."""
+    s = loop_spec(SPEC, "mean", 0)
+    sim = simulate(s, setpoint_step_rpm=2.0, duration_s=1.0)
+    nl = sim.nonlinear
+    angle = 2 * np.pi / s.engine.cylinders
+    want = angle / np.diff(nl.firing_time_s) * 30.0 / np.pi
+    assert_allclose(nl.firing_speed_rpm[1:], want, rtol=1e-13)
+
+
+def test_nonlinear_delays_hold_the_rack():
+    """Computation delay d: the rack in force from firing k (no injection delay) is the one
+    computed at firing k - d; an injection delay shifts the switch by its crank angle."""
+    s = loop_spec(SPEC, "instant", 2)
+    sim = simulate(s, setpoint_step_rpm=2.0, duration_s=1.0)
+    nl = sim.nonlinear
+    in_force = nl.rack[nl.is_firing]
+    assert_allclose(in_force[2:], nl.firing_rack[:-2], rtol=0, atol=0)
+    assert_allclose(in_force[:2], s.engine.rack)
+    s = loop_spec(SPEC, "instant", 0, injection_deg=30.0)
+    sim = simulate(s, setpoint_step_rpm=2.0, duration_s=1.0)
+    nl = sim.nonlinear
+    theta = np.degrees(nl.crank_angle_rad)
+    k = 3
+    start = k * 72.0
+    racks = nl.rack[(theta >= start) & (theta < start + 72.0)]
+    switch = theta[(theta >= start) & (theta < start + 72.0)][np.argmax(racks == nl.firing_rack[k])]
+    assert_allclose(switch, start + 30.0, atol=1e-9)
+
+
+# --- the spec and the command line --------------------------------------------------------
+
+
+def spec_text(extra):
+    return (SPEC.read_text() + "\n" + extra)
+
+
+@pytest.mark.parametrize("extra,problem", [
+    ('[governor]\nspeed_measurement = "average"', "governor.speed_measurement: must be one of"),
+    ("[governor]\nspeed_measurement = 1", "governor.speed_measurement: must be a non-empty string"),
+    ("[governor]\ncomputation_delay = 3", "governor.computation_delay: must be one of 0, 1, 2"),
+    ("[governor]\ncomputation_delay = 1.0", "governor.computation_delay: must be an integer"),
+    ("[governor]\ncomputation_delay = true", "governor.computation_delay: must be an integer"),
+    ("[governor]\ndroop = 1", "governor.droop: unknown key"),
+])
+def test_bad_governor_keys_are_named(extra, problem):
+    with pytest.raises(SpecError) as info:
+        parse_spec(spec_text(extra))
+    assert any(p.startswith(problem) for p in info.value.problems), info.value.problems
+
+
+def test_bad_injection_delay_is_named():
+    text = SPEC.read_text().replace("[model]", "[model]\ninjection_delay_deg = -5")
+    if "[model]" not in SPEC.read_text():
+        text = SPEC.read_text() + "\n[model]\ninjection_delay_deg = -5\n"
+    with pytest.raises(SpecError) as info:
+        parse_spec(text)
+    assert any(p.startswith("model.injection_delay_deg: must be >= 0") for p in info.value.problems)
+
+
+def test_cli_options_and_bad_values(tmp_path):
+    runner = CliRunner()
+    res = runner.invoke(main, ["design", str(SPEC), "--measurement", "mean", "--computation-delay", "1",
+                               "--json", "--no-plots", "--out", str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    rep = json.loads(res.stdout)
+    assert rep["plant"]["order"] == 4 and len(rep["plant"]["a"]) == 5 and rep["plant"]["a"][0] == 1.0
+    assert rep["sampling"]["speed_measurement"] == "mean"
+    assert abs(rep["closed_loop"]["damping_ratio"] - 0.7) < 1e-9
+    paper = rep["paper_design_on_loop"]
+    assert set(paper) >= {"controller", "damping_ratio", "stable", "gain_margin_db", "phase_margin_deg",
+                          "sensitivity_peak", "overshoot_pct"}
+    assert paper["damping_ratio"] < 0.3
+    md = (tmp_path / "report.md").read_text()
+    assert "The paper's design on this loop" in md
+    bad = runner.invoke(main, ["design", str(SPEC), "--computation-delay", "3", "--no-plots", "--out", str(tmp_path)])
+    assert bad.exit_code == 2 and "--computation-delay" in bad.stderr and "Traceback" not in bad.output
+    bad = runner.invoke(main, ["design", str(SPEC), "--measurement", "avg", "--no-plots", "--out", str(tmp_path)])
+    assert bad.exit_code == 2
+
+
+def test_sweep_over_the_loop_options_equals_design(tmp_path):
+    """Each row of a sweep over the options (mixed orders in one batch) equals `dieselz design`."""
+    runner = CliRunner()
+    res = runner.invoke(main, ["sweep", str(SPEC), "--measurement", "instant,mean", "--computation-delay", "0,2",
+                               "--injection-delay", "0:40:3", "--format", "json"])
+    assert res.exit_code == 0, res.output
+    rows = json.loads(res.stdout)
+    assert len(rows) == 12 and {r["plant_order"] for r in rows} == {2, 3, 4, 5, 6}
+    for row in rows[::5]:
+        s = loop_spec(SPEC, row["speed_measurement"], int(row["computation_delay"]), row["injection_delay_deg"])
+        d = design(s)
+        assert_allclose(row["r0"], d.controller.r[0, 0], rtol=1e-12)
+        assert_allclose(row["sensitivity_peak"], d.margins.sensitivity_peak[0], rtol=1e-12)
+        assert_allclose(row["overshoot_pct"], d.step.overshoot_pct[0], rtol=1e-12)
+    for args, word in ((["--computation-delay", "3"], "--computation-delay"),
+                       (["--measurement", "avg"], "--measurement"),
+                       (["--injection-delay", "-1:10:3"], "--injection-delay")):
+        bad = runner.invoke(main, ["sweep", str(SPEC), *args])
+        assert bad.exit_code == 2 and word in bad.stderr
