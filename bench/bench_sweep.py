@@ -1,7 +1,8 @@
 """`make bench`: dieselz's vectorised sweep against a python-control loop, side by side.
 
 1. Throughput at 100, 1,000 and 10,000 points of a period sweep of the 5RTA58 (0.02 to
-   0.6 s, damping 0.7), all the sweep's columns: dieselz's chunked core (Sweep.chunks:
+   0.6 s, damping 0.7), all the sweep's columns, on the paper's ideal loop and (a second
+   line, in the same run) on the mean-speed + one-firing-delay loop (a fourth-order plant): dieselz's chunked core (Sweep.chunks:
    discretisation, gain solve, Diophantine, margins, step metrics) on every point, and the
    python-control loop (bench/pycontrol_loop.py: c2d, brentq for the gain,
    stability_margins, step_info, one point at a time) on an evenly spaced subsample of
@@ -52,6 +53,13 @@ def median_time(fn, repeats):
         fn()
         times.append(time.perf_counter() - t0)
     return statistics.median(times)
+
+
+def real_loop(spec):
+    """The spec with the mean-speed measurement and a one-firing computation delay."""
+    import dataclasses
+    return dataclasses.replace(spec, governor=dataclasses.replace(
+        spec.governor, speed_measurement="mean", computation_delay=1))
 
 
 def dieselz_core(spec, n):
@@ -128,27 +136,36 @@ def main():
 
     # Warm both up (imports, caches) before timing.
     dieselz_core(spec, 100)()
+    dieselz_core(real_loop(spec), 100)()
     pycontrol_loop(spec, 10, 10)[0]()
 
     print(f"1. throughput, all columns; median of {repeats * pc_repeats} (dieselz) / {pc_repeats} (python-control) "
           "runs, interleaved")
     print(f"   python-control is timed on {opts.sample} evenly spaced points of each sweep, per point")
-    print(f"   {'points':>8} {'dieselz s':>10} {'dieselz pts/s':>14} {'pyctl pts':>9} {'pyctl s':>8} "
+    print("   (the python-control loop designs the ideal loop on both lines: it has no mean-speed measurement)")
+    print(f"   {'loop':>14} {'points':>8} {'dieselz s':>10} {'dieselz pts/s':>14} {'pyctl pts':>9} {'pyctl s':>8} "
           f"{'pyctl pts/s':>12} {'ratio':>8}")
+    loops = (("ideal", spec), ("mean+1 delay", real_loop(spec)))
+    per_point = {}
     for n in (100, 1_000, 10_000):
-        run_dz = dieselz_core(spec, n)
         run_pc, n_pc = pycontrol_loop(spec, n, opts.sample)
-        # Interleaved, so that both see the same load on a shared machine.
-        dz, pc = [], []
+        runs = [dieselz_core(s, n) for _, s in loops]
+        # Interleaved, so that all see the same load on a shared machine.
+        dz, pc = [[] for _ in loops], []
         for _ in range(pc_repeats):
-            dz += [median_time(run_dz, 1) for _ in range(repeats)]
+            for i, run_dz in enumerate(runs):
+                dz[i] += [median_time(run_dz, 1) for _ in range(repeats)]
             pc.append(median_time(run_pc, 1))
-        t_dz, t_pc = statistics.median(dz), statistics.median(pc)
-        rate_dz, rate_pc = n / t_dz, n_pc / t_pc
-        print(f"   {n:>8} {t_dz:>10.4f} {rate_dz:>14,.0f} {n_pc:>9} {t_pc:>8.3f} {rate_pc:>12,.1f} "
-              f"{rate_dz / rate_pc:>7,.0f}x")
+        t_pc = statistics.median(pc)
+        rate_pc = n_pc / t_pc
+        for (name, _), times in zip(loops, dz):
+            t_dz = statistics.median(times)
+            per_point[name] = 1e6 * t_dz / n
+            rate_dz = n / t_dz
+            print(f"   {name:>14} {n:>8} {t_dz:>10.4f} {rate_dz:>14,.0f} {n_pc:>9} {t_pc:>8.3f} {rate_pc:>12,.1f} "
+                  f"{rate_dz / rate_pc:>7,.0f}x")
     print(f"   (python-control per point: {1e3 * t_pc / n_pc:.2f} ms; dieselz per point at 10,000: "
-          f"{1e6 * t_dz / 10_000:.1f} us)")
+          + ", ".join(f"{name} {us:.1f} us" for name, us in per_point.items()) + ")")
     stages = {}
     for T in np.linspace(PERIOD[0], PERIOD[1], opts.sample):
         pycontrol_point(*_model_of(spec), float(T), DAMPING, timings=stages)

@@ -145,28 +145,12 @@ def polyval(coeffs, z):
 
 
 def poly_roots(coeffs) -> np.ndarray:
-    """Roots of batched monic polynomials (..., m+1), descending: (..., m) complex, by the
-    companion matrix's eigenvalues (closed forms for m <= 2)."""
+    """Roots of batched polynomials (..., m+1), descending: (..., m) complex
+    (``dieselz._numerics.poly_roots_small``: closed forms to degree 4, LAPACK beyond)."""
+    from ._numerics import poly_roots_small
     coeffs = np.asarray(coeffs, dtype=float)
-    m = coeffs.shape[-1] - 1
-    if m == 0:
-        return np.zeros(coeffs.shape[:-1] + (0,), complex)
-    if m == 1:
-        return (-coeffs[..., 1:2]).astype(complex)
-    if m == 2:
-        p, q = coeffs[..., 1], coeffs[..., 2]
-        disc = np.sqrt((0.25 * p * p - q).astype(complex))
-        # the larger root without cancellation, the other from the product q
-        big = -0.5 * p + np.where(p <= 0, 1.0, -1.0) * disc
-        with np.errstate(invalid="ignore", divide="ignore"):
-            small = np.where(big != 0, q / big, 0.0)
-        return np.stack([big, small], axis=-1)
-    comp = np.zeros(coeffs.shape[:-1] + (m, m))
-    comp[..., 0, :] = -coeffs[..., 1:]
-    idx = np.arange(m - 1)
-    comp[..., idx + 1, idx] = 1.0
-    finite = np.all(np.isfinite(comp), axis=(-2, -1))
-    roots = np.linalg.eigvals(np.where(finite[..., None, None], comp, 0.0))
+    finite = np.all(np.isfinite(coeffs), axis=-1) & (coeffs[..., 0] != 0)
+    roots = poly_roots_small(np.where(finite[..., None], coeffs, np.eye(1, coeffs.shape[-1], 0)[0]))
     return np.where(finite[..., None], roots, np.nan)
 
 
@@ -321,8 +305,18 @@ def _solve_equilibrated(M, rhs):
     zero_col = np.any(col == 0.0, axis=-1)
     col = np.where(col == 0.0, 1.0, col)
     M_eq = M_safe / col[..., None, :]
-    sv = np.linalg.svd(M_eq, compute_uv=False)
-    singular = ~finite | zero_col | (sv[..., -1] <= 1e-12 * sv[..., 0])
+    # sigma_min/sigma_max >= |det|/||M||_F^n (|det| = prod sigma_i <= sigma_min sigma_max^(n-1)
+    # and sigma_max <= ||M||_F): a determinant above the bound certifies a point regular;
+    # only the rest take the SVD, so every point gets the decision the SVD alone would give.
+    frob = np.sqrt(np.sum(M_eq * M_eq, axis=(-2, -1)))
+    with np.errstate(all="ignore"):
+        certified = np.abs(np.linalg.det(M_eq)) > 1e-12 * frob ** size
+    singular = np.array(~finite | zero_col)
+    doubt = ~certified & ~singular
+    if np.any(doubt):
+        sv = np.linalg.svd(M_eq[doubt], compute_uv=False)
+        singular = np.where(doubt, False, singular)
+        singular[doubt] = sv[..., -1] <= 1e-12 * sv[..., 0]
     y = np.linalg.solve(np.where(singular[..., None, None], np.eye(size), M_eq),
                         np.where(singular[..., None], 0.0, rhs)[..., None])[..., 0]
     return np.where(singular[..., None], np.nan, y / col), singular

@@ -12,7 +12,7 @@ from math import comb
 
 import numpy as np
 
-from ._numerics import polymul
+from ._numerics import poly_roots_small, polymul
 
 __all__ = ["Margins", "open_loop", "open_loop_at_w", "margins", "sensitivity_peak", "w_to_rad_s"]
 
@@ -85,8 +85,14 @@ def _split_jw(gamma):
     return re, im
 
 
-def _positive_real_roots(asc):
-    """Positive real roots of batched polynomials (ascending coefficients), NaN-padded, polished."""
+def _positive_real_roots(asc, closed_form=False):
+    """Positive real roots of batched polynomials (ascending coefficients), NaN-padded, polished.
+
+    The roots come from the companion matrix's eigenvalues (LAPACK), or with ``closed_form``
+    from ``poly_roots_small`` (closed forms to degree 4, gated, LAPACK behind them: the same
+    roots to ~1e-14 at less than half the cost). The margins keep LAPACK, so that the
+    paper's figures stay as they have always been printed to the last bit.
+    """
     asc = np.asarray(asc, dtype=float)
     deg = asc.shape[-1] - 1
     batch = asc.shape[:-1]
@@ -98,17 +104,21 @@ def _positive_real_roots(asc):
     lead = c[..., -1]
     tiny = np.abs(lead) < 1e-14
     lead = np.where(tiny, np.where(lead < 0, -1e-14, 1e-14), lead)
-    comp = np.zeros(batch + (deg, deg))
-    if deg > 1:
-        idx = np.arange(deg - 1)
-        comp[..., idx + 1, idx] = 1.0
-    comp[..., :, -1] = -c[..., :-1] / lead[..., None]
-    finite = np.all(np.isfinite(comp), axis=(-2, -1))
-    roots = np.linalg.eigvals(np.where(finite[..., None, None], comp, 0.0))
-    real = (np.abs(roots.imag) <= 1e-7 * np.maximum(np.abs(roots), 1e-300)) & (roots.real > 0) & finite[..., None]
-    v = np.where(real, roots.real, np.nan)
     desc = c[..., ::-1].copy()
     desc[..., 0] = lead
+    if closed_form:
+        finite = np.all(np.isfinite(desc), axis=-1)
+        roots = poly_roots_small(np.where(finite[..., None], desc, np.eye(1, deg + 1, 0)[0]))
+    else:
+        comp = np.zeros(batch + (deg, deg))
+        if deg > 1:
+            idx = np.arange(deg - 1)
+            comp[..., idx + 1, idx] = 1.0
+        comp[..., :, -1] = -c[..., :-1] / lead[..., None]
+        finite = np.all(np.isfinite(comp), axis=(-2, -1))
+        roots = np.linalg.eigvals(np.where(finite[..., None, None], comp, 0.0))
+    real = (np.abs(roots.imag) <= 1e-7 * np.maximum(np.abs(roots), 1e-300)) & (roots.real > 0) & finite[..., None]
+    v = np.where(real, roots.real, np.nan)
     ddesc = desc[..., :-1] * np.arange(deg, 0, -1)
     for _ in range(3):                          # Newton polish to full precision
         f = _polyval(desc[..., None, :], v)
@@ -119,35 +129,39 @@ def _positive_real_roots(asc):
     return np.where(v > 0, v, np.nan)
 
 
-def _abs2_v(re, im):
-    """|re + j im|^2 as a polynomial in v = w^2 (ascending): it is even in w."""
-    return (polymul(re, re) + polymul(im, im))[..., 0::2]
-
-
 def _derivative(asc):
     return asc[..., 1:] * np.arange(1, asc.shape[-1])
 
 
-def sensitivity_peak(num, den, period_s):
+def sensitivity_peak(num, den, period_s, _parts=None):
     """Ms = max over the unit circle of |S| = |1/(1 + L)| = |D|/|D + N|, L = num/den, exactly.
 
     In the w-plane |S|^2 = P1(v)/P2(v), v = w^2, with P1 = |D(jw)|^2 and P2 = |(D + N)(jw)|^2
-    polynomials (the factors (1 - jw)^m cancel). Its maxima are at the positive real roots
-    of P1' P2 - P1 P2' or at the ends (w = 0, and the Nyquist point z = -1, w = inf); |S| is
-    evaluated at each and the largest taken. Returns (Ms, w, omega rad/s).
+    = |D|^2 + |N|^2 + 2 Re(N conj D), polynomials of one degree (the factors (1 - jw)^m
+    cancel). Its maxima are at the positive real roots of P1' P2 - P1 P2', whose top
+    coefficient vanishes identically (equal degrees) and is dropped, or at the ends (w = 0,
+    and the Nyquist point z = -1, w = inf); |S| is evaluated at each and the largest taken.
+    Returns (Ms, w, omega rad/s). ``_parts``: the w-plane products ``margins`` already has.
     """
     T = np.asarray(period_s, dtype=float)
-    wd = _w_plane(den)
-    wt = _w_plane(den + num)
-    p1 = _abs2_v(*_split_jw(wd))
-    p2 = _abs2_v(*_split_jw(wt))
-    stationary = polymul(_derivative(p1), p2) - polymul(p1, _derivative(p2))
+    if _parts is None:
+        nr, ni = _split_jw(_w_plane(num))
+        dr, di = _split_jw(_w_plane(den))
+        dd = polymul(dr, dr) + polymul(di, di)
+        nn = polymul(nr, nr) + polymul(ni, ni)
+        cross = polymul(nr, dr) + polymul(ni, di)
+    else:
+        dd, nn, cross = _parts
+    p1 = dd[..., 0::2]
+    p2 = (dd + nn + 2.0 * cross)[..., 0::2]
+    stationary = (polymul(_derivative(p1), p2) - polymul(p1, _derivative(p2)))[..., :-1]
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        w = np.sqrt(_positive_real_roots(stationary))
+        w = np.sqrt(_positive_real_roots(stationary, closed_form=True))
         w = np.concatenate([np.zeros(w.shape[:-1] + (1,)), w], axis=-1)
         s_w = np.abs(1.0 / (1.0 + open_loop_at_w(num, den, np.nan_to_num(w, nan=0.0))))
         s_w = np.where(np.isfinite(w), s_w, -np.inf)
-        s_nyq = np.abs(_polyval(den, -1.0) / (_polyval(den, -1.0) + _polyval(num, -1.0)))
+        d_nyq = _polyval(den, -1.0)
+        s_nyq = np.abs(d_nyq / (d_nyq + _polyval(num, -1.0)))
         cand = np.concatenate([s_w, s_nyq[..., None]], axis=-1)
         cand_w = np.concatenate([w, np.full(w.shape[:-1] + (1,), np.inf)], axis=-1)
         cand = np.where(np.isnan(cand), -np.inf, cand)
@@ -169,7 +183,9 @@ def margins(num, den, period_s) -> Margins:
     q = polymul(ni, dr) - polymul(nr, di)
     phase_v = _positive_real_roots(q[..., 1::2])
     # |N|^2 - |D|^2 is even in w -> poly in v.
-    g = polymul(nr, nr) + polymul(ni, ni) - polymul(dr, dr) - polymul(di, di)
+    nn = polymul(nr, nr) + polymul(ni, ni)
+    dd = polymul(dr, dr) + polymul(di, di)
+    g = nn - polymul(dr, dr) - polymul(di, di)    # in this order: the margins to the last bit as ever
     gain_v = _positive_real_roots(g[..., 0::2])
     with np.errstate(invalid="ignore", divide="ignore"):
         w_pc = np.sqrt(phase_v)
@@ -196,7 +212,7 @@ def margins(num, den, period_s) -> Margins:
         else:
             pm = np.full(T.shape, np.inf)
             pm_w = np.full(T.shape, np.nan)
-    ms, ms_w, ms_rad_s = sensitivity_peak(num, den, T)
+    ms, ms_w, ms_rad_s = sensitivity_peak(num, den, T, (dd, nn, polymul(nr, dr) + polymul(ni, di)))
     return Margins(
         gain_margin_db=gm, gain_margin_w=gm_w, gain_margin_rad_s=w_to_rad_s(gm_w, T),
         phase_margin_deg=pm, phase_margin_w=pm_w, phase_margin_rad_s=w_to_rad_s(pm_w, T),
