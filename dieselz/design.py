@@ -202,7 +202,8 @@ def contour_gain(q, b, zeta, theta_lo):
         positive = values > 0.0
         change = (positive[..., :-1] != positive[..., 1:]) & np.isfinite(values[..., :-1]) \
             & np.isfinite(values[..., 1:])
-        k_keep = min(_CANDIDATES, change.shape[-1])
+        most = int(np.max(np.count_nonzero(change, axis=-1), initial=1))
+        k_keep = max(1, min(_CANDIDATES, most))      # no Newton work on brackets no point has
         pick = np.argsort(~change, axis=-1, kind="stable")[..., :k_keep]
         valid = np.take_along_axis(change, pick, axis=-1)
         lo = np.take_along_axis(grid, pick, axis=-1)
@@ -211,7 +212,7 @@ def contour_gain(q, b, zeta, theta_lo):
         theta = 0.5 * (lo + hi)
         eps = np.finfo(float).eps
         done = ~valid
-        for _ in range(100):
+        for iteration in range(100):
             h, dh, _, _ = f(theta)
             value = h.imag
             same = (value > 0.0) == lo_positive
@@ -220,7 +221,10 @@ def contour_gain(q, b, zeta, theta_lo):
             step = theta - value / dh
             inside = np.isfinite(step) & (step > lo) & (step < hi)
             new = np.where(inside, step, 0.5 * (lo + hi))
-            done = done | (np.abs(new - theta) <= 4.0 * eps * theta) | (hi - lo <= 4.0 * eps * hi)
+            # done once a step moves theta by a few ulps, the bracket is that small, or F is
+            # at its rounding level (|F| <= 16 eps |Q| |B|, the size of its terms)
+            done = (done | (np.abs(new - theta) <= 4.0 * eps * theta) | (hi - lo <= 4.0 * eps * hi)
+                    | (np.abs(value) <= 16.0 * eps * np.abs(h)))
             theta = np.where(done, theta, new)
             if np.all(done):
                 break
