@@ -97,6 +97,11 @@ def loop_overrides(f):
     return f
 
 
+# The spec's override parameters by the CLI options that set them (for the library's messages).
+OVERRIDE_NAMES = {"period_s": "--period", "damping_ratio": "--damping", "speed_measurement": "--measurement",
+                  "computation_delay": "--computation-delay"}
+
+
 def spec_overrides(f):
     """``--period`` and ``--damping``, which override the spec's [design] table."""
     f = click.option("--damping", type=float, default=None, metavar="ZETA",
@@ -166,22 +171,24 @@ def design(spec_file, period, damping, measurement, computation_delay, out, as_j
 
     spec = load_spec(spec_file).with_overrides(period_s=period, damping_ratio=damping,
                                                speed_measurement=measurement,
-                                               computation_delay=computation_delay)
+                                               computation_delay=computation_delay, names=OVERRIDE_NAMES)
     result = run_design(spec)
     out_dir = _out_dir(spec_file, out)
     _make_dir(out_dir)
-    files = []
+    files, text = [], ""
     try:
-        if not no_plots:
-            from .plots import write_design_plots
-            files += [str(p) for p in write_design_plots(result, out_dir)]
-        md_path = os.path.join(out_dir, "report.md")
-        json_path = os.path.join(out_dir, "report.json")
-        files += [md_path, json_path]
-        report = design_report(result, files)
-        write_text(md_path, to_markdown(report))
-        text = to_json(report)
-        write_text(json_path, text)
+        with _staged(out_dir, DESIGN_OUTPUTS) as stage:
+            if not no_plots:
+                from .plots import write_design_plots
+                written = write_design_plots(result, stage.path)
+                files += [os.path.join(out_dir, os.path.basename(str(p))) for p in written]
+            md_path = os.path.join(out_dir, "report.md")
+            json_path = os.path.join(out_dir, "report.json")
+            files += [md_path, json_path]
+            report = design_report(result, files)
+            write_text(os.path.join(stage.path, "report.md"), to_markdown(report))
+            text = to_json(report)
+            write_text(os.path.join(stage.path, "report.json"), text)
     except OSError as exc:
         raise OutputError(f"cannot write into {out_dir}: {exc.strerror or exc}") from None
     if as_json:
@@ -190,6 +197,40 @@ def design(spec_file, period, damping, measurement, computation_delay, out, as_j
         click.echo(summary(report), nl=False)
     for f in files:
         _err(f"wrote {f}")
+
+
+# Every file `dieselz design` writes: a run replaces the ones it writes and removes the others
+# (the PNGs of an earlier run when --no-plots), so DIR never mixes two runs.
+DESIGN_OUTPUTS = ("report.md", "report.json", "step.png", "bode.png", "rootlocus.png", "openloop.png")
+
+
+class _staged:
+    """Write a command's outputs into a hidden directory inside ``out_dir``, then move them
+    into place together and remove the command's other outputs; on any error or interrupt,
+    remove the staging directory and leave ``out_dir`` as it was."""
+
+    def __init__(self, out_dir, outputs):
+        self.out_dir, self.outputs = out_dir, outputs
+
+    def __enter__(self):
+        import tempfile
+        self.path = tempfile.mkdtemp(prefix=".dieselz-", dir=self.out_dir)
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        import shutil
+        try:
+            if exc_type is None:
+                made = set(os.listdir(self.path))
+                for name in self.outputs:
+                    target = os.path.join(self.out_dir, name)
+                    if name in made:
+                        os.replace(os.path.join(self.path, name), target)
+                    elif os.path.isfile(target):
+                        os.unlink(target)
+        finally:
+            shutil.rmtree(self.path, ignore_errors=True)
+        return False
 
 
 @main.command()
@@ -254,12 +295,13 @@ def simulate_command(spec_file, period, damping, setpoint_step, load_step, durat
     lag tau_c = alpha_v/omega, power (3), the shaft (4) and the propeller law (5), starting in
     equilibrium at the operating point. The pump samples the rack at each firing (every 2 pi/N
     or 4 pi/N rad of crank angle, so the sampling period changes with speed) and holds it; the
-    PI governor (34) runs at the same firings, its rack limited to [0, engine.rack_max]; its
+    PI governor (34) runs at the same firings (so --period, a governor designed for another
+    rate, is refused), its rack limited to [0, engine.rack_max]; its
     anti-windup is conditional integration (the integrator holds while the rack is at a
     limit). Beside it, the linear sampled model of `dieselz design` predicts the same run. Metrics: peak speed deviation, recovery time to within
     +-1 % of the set-point, steady-state error, sampling-period range, and the largest
     difference between nonlinear and linear speed (metric names for --require:
-    speed_deviation_rpm, speed_deviation_pct, overshoot_pct, recovery_time_s,
+    speed_deviation_rpm, speed_deviation_pct, speed_change_rpm, overshoot_pct, recovery_time_s,
     steady_state_error_rpm, sampling_period_min_s, sampling_period_max_s,
     max_linear_difference_rpm, max_linear_difference_pct, rack_low_reached,
     rack_high_reached, time_at_rack_limit_s). Writes sim.csv, and sim.png unless --no-plots,
@@ -270,7 +312,13 @@ def simulate_command(spec_file, period, damping, setpoint_step, load_step, durat
                            simulation_summary, write_csv)
     from .spec import load_spec
 
-    spec = load_spec(spec_file).with_overrides(period_s=period, damping_ratio=damping)
+    spec = load_spec(spec_file).with_overrides(period_s=period, damping_ratio=damping, names=OVERRIDE_NAMES)
+    if spec.design.period_s is not None:
+        key = "--period" if period is not None else "design.period_s"
+        raise SpecError([f"{key}: simulate runs the governor crank-synchronously, once per firing; a "
+                         f"governor designed at T = {spec.design.period_s:g} s would be run at the firing "
+                         "interval instead, a different controller. Design at the firing interval (no "
+                         "--period, no design.period_s) to simulate it"], spec.source)
     gates = [parse_requirement(text) for text in requirements]
     sim = simulate(spec, setpoint_step_rpm=setpoint_step, load_step=load_step, duration_s=duration)
     out_dir = _out_dir(spec_file, out)
@@ -292,6 +340,8 @@ def simulate_command(spec_file, period, damping, setpoint_step, load_step, durat
     for f in files:
         _err(f"wrote {f}")
     check_requirements(gates, sim.metric_values())
+    if gates:
+        _err(f"all {len(gates)} requirement(s) hold")
 
 
 @main.command("sweep")
@@ -316,10 +366,13 @@ def simulate_command(spec_file, period, damping, setpoint_step, load_step, durat
               help="'<column> <op> <number>', op one of >= <= > <; repeatable. Exit 1 if any point violates.")
 @click.option("--plot", type=click.Path(dir_okay=False), default=None, metavar="FILE.png",
               help="Plot margins, overshoot and settling time against the swept axis.")
+@click.option("--columns", default=None, metavar="LIST",
+              help="Comma list of the columns to write, in that order (default: all for csv and json; "
+                   "the engine, the swept axes and the main results for the table).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar and no messages on stderr (violations excepted).")
 @debug_option
 def sweep_command(spec_files, period, damping, load, measurement, computation_delay, injection_delay,
-                  fmt, output, requirements, plot, quiet):
+                  fmt, output, requirements, plot, columns, quiet):
     """Design the governor at every point of a grid and print one row per point.
 
     Axes are --period, --damping, --load and --injection-delay, each START:STOP:N (N values,
@@ -332,9 +385,11 @@ def sweep_command(spec_files, period, damping, load, measurement, computation_de
 
     Columns: engine, [load, rpm, power_kw, fuel_rate_kg_s, rack], [speed_measurement,
     computation_delay, injection_delay_deg] (when swept), damping_ratio, period_s,
-    controller_gain, r0, r1, gain_margin_db, gain_margin_w, phase_margin_deg,
-    phase_margin_w, sensitivity_peak, plant_order, overshoot_pct, rise_time_s,
-    settling_time_s, closed_loop_stable, status.
+    controller_gain, r0, r1, gain_margin_db, gain_margin_w, gain_margin_infinite,
+    gain_margin_at_nyquist, phase_margin_deg, phase_margin_w, sensitivity_peak, plant_order,
+    overshoot_pct, rise_time_s, settling_time_s, closed_loop_stable, status. The table
+    format shows the engine, the swept axes, the period and the main results; --columns
+    chooses.
     A point without a design is a row whose status says why (damping_unreachable,
     rack_above_full, ...). Each row equals `dieselz design` at the same inputs.
 
@@ -345,5 +400,5 @@ def sweep_command(spec_files, period, damping, load, measurement, computation_de
 
     run_sweep(spec_files, period=period, damping=damping, load=load, measurement=measurement,
               computation_delay=computation_delay, injection_delay=injection_delay, fmt=fmt, output=output,
-              requires=requirements, plot=plot, quiet=quiet,
+              requires=requirements, plot=plot, quiet=quiet, columns=columns,
               stdout=sys.stdout, stderr=sys.stderr)

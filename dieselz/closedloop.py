@@ -51,8 +51,10 @@ class ClosedLoop:
 class StepMetrics:
     """Unit set-point step of the sampled closed loop (batch-shaped; NaN where unstable).
 
-    Rise time: first sample >= 10 % of final to first sample >= 90 %. Settling time: the
-    first sample after which every sample stays within +-2 % of final.
+    Rise time: first sample >= 10 % of final to first sample >= 90 %; where one sample
+    crosses both it is below the period, NaN here with ``rise_below_period`` True (a time of
+    0 s would be false). Settling time: the first sample after which every sample stays
+    within +-2 % of final.
     """
 
     final_value: np.ndarray
@@ -62,6 +64,7 @@ class StepMetrics:
     settling_time_s: np.ndarray
     steady_state_error: np.ndarray
     samples: np.ndarray
+    rise_below_period: np.ndarray = None
 
 
 def _companion(coeffs):
@@ -254,7 +257,8 @@ def step_metrics(loop: ClosedLoop, period_s, band: float = 0.02) -> StepMetrics:
     nan = np.nan
     with np.errstate(invalid="ignore", divide="ignore"):
         overshoot = np.maximum(0.0, (peak - y_ss) / y_ss) * 100.0
-    rise = np.where((k10 >= 0) & (k90 >= 0), (k90 - k10) * T, nan)
+    within = (k10 >= 0) & (k90 >= 0) & (k90 == k10)
+    rise = np.where((k10 >= 0) & (k90 >= 0) & ~within, (k90 - k10) * T, nan)
     settle = (last_out + 1) * T
     # A point still outside the band when the simulation cap stopped it has no settling time.
     capped = ok & ~(np.nan_to_num(horizon, nan=0.0) + 1 <= _MAX_SAMPLES)
@@ -267,6 +271,7 @@ def step_metrics(loop: ClosedLoop, period_s, band: float = 0.02) -> StepMetrics:
         settling_time_s=np.where(ok, settle, nan),
         steady_state_error=np.where(ok, 1.0 - y_ss, nan),
         samples=n_samples,
+        rise_below_period=ok & within,
     )
 
 

@@ -189,9 +189,20 @@ def design_points(*, cylinders, stroke, rpm, power_kw, fuel_rate_kg_s, rack, ine
         parts, groups = _by_order(plant, lambda p, *c: evaluate(p, Controller(*c)),
                                   *(getattr(paper_ctrl, f.name) for f in fields(paper_ctrl)))
         paper = parts if groups is None else _merge(parts, groups, size)
-    return Design(model=model, firing_interval_s=firing, period_overridden=overridden,
-                  plant=plant, controller=ev.controller, loop=ev.loop, margins=ev.margins, step=ev.step,
-                  spec=spec, paper_design_on_loop=paper)
+    return _read_only(Design(model=model, firing_interval_s=firing, period_overridden=overridden,
+                             plant=plant, controller=ev.controller, loop=ev.loop, margins=ev.margins,
+                             step=ev.step, spec=spec, paper_design_on_loop=paper))
+
+
+def _read_only(result):
+    """Make every array of a result (recursively) read-only: frozen means frozen."""
+    for f in fields(result):
+        value = getattr(result, f.name)
+        if isinstance(value, np.ndarray):
+            value.flags.writeable = False
+        elif hasattr(value, "__dataclass_fields__"):
+            _read_only(value)
+    return result
 
 
 def design(spec: Spec) -> Design:

@@ -93,6 +93,7 @@ def design_report(d, files=()) -> dict:
             "p": _arr(row(c.p)),
             "gain": _num(g(c.gain)),
             "zero": _num(g(c.zero)),
+            "integral_gain": _num(float(row(c.r)[0]) + float(row(c.r)[1])),
             "sylvester": {
                 "unknowns": _unknowns(int(g(pl.order))),
                 "matrix": _arr(row(c.sylvester)),
@@ -121,7 +122,8 @@ def design_report(d, files=()) -> dict:
             "gain_margin_db": _num(g(mg.gain_margin_db)),
             "gain_margin_w": _num(g(mg.gain_margin_w)),
             "gain_margin_rad_s": _num(g(mg.gain_margin_rad_s)),
-            "gain_margin_at_nyquist": bool(np.isinf(g(mg.gain_margin_w))),
+            "gain_margin_at_nyquist": bool(np.isinf(g(mg.gain_margin_w)) and np.isfinite(g(mg.gain_margin_db))),
+            "gain_margin_infinite": bool(np.isposinf(g(mg.gain_margin_db))),
             "phase_margin_deg": _num(g(mg.phase_margin_deg)),
             "phase_margin_w": _num(g(mg.phase_margin_w)),
             "phase_margin_rad_s": _num(g(mg.phase_margin_rad_s)),
@@ -133,6 +135,7 @@ def design_report(d, files=()) -> dict:
         "step": {
             "overshoot_pct": _num(g(st.overshoot_pct)),
             "rise_time_s": _num(g(st.rise_time_s)),
+            "rise_time_below_period": bool(g(st.rise_below_period)),
             "settling_time_s": _num(g(st.settling_time_s)),
             "peak_time_s": _num(g(st.peak_time_s)),
             "steady_state_error": _num(g(st.steady_state_error)),
@@ -274,13 +277,23 @@ def to_markdown(rep: dict) -> str:
     S = c["sylvester"]["matrix"]
     rhs = c["sylvester"]["rhs"]
     lines += [
-        f"- target damping ratio ζ = {c['damping_ratio_target']:g}; Kc = {_f(c['gain'], 7)} where the root locus "
-        "first meets the constant-damping contour",
-        f"- Gc(z) = Kc (z − {_f(c['zero'], 6)})/(z − 1) = ({r0:.6g} {'-' if r1 < 0 else '+'} {abs(r1):.6g} z⁻¹)/(1 − z⁻¹)  (34):"
-        " an integrator (18)-(21) with its zero on the slow plant pole",
-        f"- difference equation: u(k) = u(k−1) + {r0:.6g}·e(k) {'-' if r1 < 0 else '+'} {abs(r1):.6g}·e(k−1)",
-        f"- state form (35): q_c(k+1) = q_c(k) + {_f(c['state_space']['b'][0], 6)}·e(k),"
-        f"  u(k) = q_c(k) + {_f(c['state_space']['d'], 6)}·e(k)",
+        f"- target damping ratio ζ = {c['damping_ratio_target']:g}; Kc = {c['gain']!r} (rack fraction per rpm) "
+        "where the root locus first meets the constant-damping contour",
+        f"- Gc(z) = Kc (z − {c['zero']!r})/(z − 1) = (r0 + r1 z⁻¹)/(1 − z⁻¹)  (34): an integrator (18)-(21) "
+        "with its zero on the slow plant pole",
+        "- the coefficients to implement, exactly as designed (every digit of a double; units rack fraction "
+        "per rpm):",
+        "",
+        f"  - r0 = {r0!r}",
+        f"  - r1 = {r1!r}",
+        f"  - integral gain r0 + r1 = {c['integral_gain']!r} (the increment of u per rpm of sustained error "
+        "per firing)",
+        "",
+        f"- difference equation: u(k) = u(k−1) + r0·e(k) + r1·e(k−1), where u is the rack's deviation from the "
+        f"operating point ({e['rack']:g}, fraction of full travel) and e(k) = n_set − n(k) the speed error in rpm "
+        "(deviations from the operating point, as the whole linear design)",
+        f"- state form (35): q_c(k+1) = q_c(k) + {c['state_space']['b'][0]!r}·e(k),"
+        f"  u(k) = q_c(k) + {c['state_space']['d']!r}·e(k)",
         f"- Sylvester system (17)/(33), unknowns [{', '.join(c['sylvester']['unknowns'])}]"
         + (":" if n == 2 else f", at the closed-loop poles and {n - 2} more at z = 0 (the PI times "
            f"z^{n - 2}: P = (z − 1) z^{n - 2}, R = (r0 z + r1) z^{n - 2}):"),
@@ -331,7 +344,8 @@ def to_markdown(rep: dict) -> str:
         "| metric | value |",
         "|---|---|",
         f"| overshoot | {_f(st['overshoot_pct'], 4)} % |",
-        f"| rise time (first sample ≥ 10 % to first ≥ 90 %) | {_f(st['rise_time_s'], 4)} s |",
+        f"| rise time (first sample ≥ 10 % to first ≥ 90 %) | "
+        f"{_rise(st, s['period_s'])} |",
         f"| settling time (±2 %, for good) | {_f(st['settling_time_s'], 4)} s |",
         f"| peak time | {_f(st['peak_time_s'], 4)} s |",
         f"| overshoot of the shaft speed between samples (continuous, (6) under the ZOH) | "
@@ -365,6 +379,13 @@ def to_markdown(rep: dict) -> str:
     return "\n".join(lines)
 
 
+def _rise(st: dict, period_s, digits=4) -> str:
+    """The rise time, or '< T' where one sample crosses both 10 % and 90 %."""
+    if st.get("rise_time_below_period"):
+        return f"< T = {_f(period_s, digits)} s (one sample crosses 10 % and 90 %)"
+    return f"{_f(st['rise_time_s'], digits)} s"
+
+
 def _difference_equation(out: str, a, b) -> str:
     """'x(k) + a1·x(k−1) + … = b1·u(k−1) + …' for A(z) = [1, a1 ..], B(z) = [b1 ..] (zeros left out)."""
     left = [f"{out}(k)"]
@@ -388,7 +409,7 @@ def summary(rep: dict) -> str:
         f"  controller  Gc(z) = {_f(c['gain'], 6)} (z - {_f(c['zero'], 6)})/(z - 1)"
         f"   [r0 = {_f(c['r'][0], 6)}, r1 = {_f(c['r'][1], 6)}]",
         f"  margins     GM = {_f(mg['gain_margin_db'], 4)} dB at {gm_w}   PM = {_f(mg['phase_margin_deg'], 4)} deg at w={_f(mg['phase_margin_w'], 4)}",
-        f"  step        overshoot {_f(st['overshoot_pct'], 3)} %   rise {_f(st['rise_time_s'], 3)} s   "
+        f"  step        overshoot {_f(st['overshoot_pct'], 3)} %   rise {_rise(st, s['period_s'], 3)}   "
         f"settling {_f(st['settling_time_s'], 3)} s",
     ] + _summary_loop(rep)) + "\n"
 

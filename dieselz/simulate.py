@@ -182,8 +182,10 @@ class Trajectory:
 class ResponseMetrics:
     """Transient metrics of one speed response.
 
-    ``speed_deviation``: the largest |n(t) - n0| from the disturbance on, n0 the speed before
-    it (the class rules' transient speed change), rpm and % of n0. ``overshoot_pct``: beyond
+    ``speed_deviation``: the largest |n(t) - n0| from a load step on, n0 the speed before it
+    (the transient speed change of a disturbance), rpm and % of n0; NaN for a set-point step,
+    whose transient is its overshoot (how far the speed moved is ``speed_change_rpm``).
+    ``speed_change_rpm``: the speed at the end of the run minus n0. ``overshoot_pct``: beyond
     the new set-point, % of the set-point step (NaN without one). ``recovery_time_s``: from
     the disturbance until the speed stays within +-1 % of the set-point (inf: not in this run).
     ``steady_state_error_rpm``: the set-point minus the speed at the end of the run.
@@ -194,6 +196,7 @@ class ResponseMetrics:
     overshoot_pct: float
     recovery_time_s: float
     steady_state_error_rpm: float
+    speed_change_rpm: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -213,7 +216,7 @@ class EnergyBalance:
 
 
 METRICS = (
-    "speed_deviation_rpm", "speed_deviation_pct", "overshoot_pct", "recovery_time_s",
+    "speed_deviation_rpm", "speed_deviation_pct", "speed_change_rpm", "overshoot_pct", "recovery_time_s",
     "steady_state_error_rpm", "sampling_period_min_s", "sampling_period_max_s",
     "max_linear_difference_rpm", "max_linear_difference_pct", "rack_low_reached",
     "rack_high_reached", "time_at_rack_limit_s",
@@ -400,6 +403,7 @@ def _run_nonlinear(c: EngineConstants, r0, r1, setpoint_rpm, load_step, t_load, 
                 row(theta_e, y, rack, k1, False)
                 return False
             y[0] = t_load
+            row(theta_e, y, rack, k1, False)             # both sides of the step, at its instant
             k1, load_pending = k1_after, False
             row(theta_e, y, rack, k1, False)
             start = theta_e
@@ -584,6 +588,8 @@ def response_metrics(time_s, speed_rpm, setpoint_rpm, initial_rpm, setpoint_step
     ta, na = t[after], n[after]
     dev = float(np.max(np.abs(na - initial_rpm))) if na.size else 0.0
     if setpoint_step_rpm:
+        dev = math.nan            # a set-point step is no disturbance: its transient is the overshoot
+    if setpoint_step_rpm:
         beyond = np.sign(setpoint_step_rpm) * (na - setpoint_rpm)
         overshoot = 100.0 * max(0.0, float(np.max(beyond))) / abs(setpoint_step_rpm)
     else:
@@ -602,7 +608,7 @@ def response_metrics(time_s, speed_rpm, setpoint_rpm, initial_rpm, setpoint_step
     return ResponseMetrics(
         speed_deviation_rpm=dev, speed_deviation_pct=100.0 * dev / initial_rpm,
         overshoot_pct=overshoot, recovery_time_s=recovery,
-        steady_state_error_rpm=float(setpoint_rpm - n[-1]))
+        steady_state_error_rpm=float(setpoint_rpm - n[-1]), speed_change_rpm=float(n[-1] - initial_rpm))
 
 
 def simulate(spec, result=None, *, setpoint_step_rpm=0.0, load_step=0.0, load_step_time_s=1.0,
@@ -683,8 +689,10 @@ def simulate(spec, result=None, *, setpoint_step_rpm=0.0, load_step=0.0, load_st
 # --require gates: "<metric> <op> <number>", parsed by the sweep's parser (one grammar).
 
 METRIC_DOCS = {
-    "speed_deviation_rpm": "largest |n - n0| from the disturbance on, rpm",
-    "speed_deviation_pct": "the same, % of the speed before the disturbance",
+    "speed_deviation_rpm": "largest |n - n0| from a load step on, n0 the speed before it, rpm "
+                           "(not defined for a set-point step: see overshoot_pct)",
+    "speed_deviation_pct": "the same, % of the speed before the load step",
+    "speed_change_rpm": "the speed at the end of the run minus the speed before the input, rpm",
     "overshoot_pct": "beyond the new set-point, % of the set-point step",
     "recovery_time_s": "until the speed stays within +-1 % of the set-point (inf: not in the run)",
     "steady_state_error_rpm": "set-point minus the speed at the end of the run",
@@ -726,15 +734,22 @@ def check_requirements(requirements, values: dict) -> None:
 # Outputs: the CSV time series, the JSON-ready report and the terminal summary.
 
 CSV_COLUMNS = ("time_s", "crank_angle_deg", "speed_rpm", "setpoint_rpm", "rack", "engine_power_kw",
-               "load_power_kw", "linear_speed_rpm", "linear_rack", "firing")
+               "shaft_power_kw", "load_power_kw", "linear_speed_rpm", "linear_rack", "firing")
 
 
 def write_csv(sim: Simulation, path) -> None:
-    """sim.csv: one row per output time (``CSV_COLUMNS``), firing = 1 on the injection rows."""
+    """sim.csv: one row per output time (``CSV_COLUMNS``), firing = 1 on the injection rows.
+
+    ``engine_power_kw`` is the brake power P_e of (3); ``shaft_power_kw`` = eta_tr P_e, what
+    reaches the propeller, which equals ``load_power_kw`` = K1 omega^3 in equilibrium (4).
+    A load step's instant has two rows, the load before and after it, so that the trace
+    integrates exactly.
+    """
     from .files import atomic_writer
     nl = sim.nonlinear
     cols = (nl.time_s, np.degrees(nl.crank_angle_rad), nl.speed_rpm,
             np.full(nl.time_s.shape, sim.setpoint_rpm), nl.rack, nl.engine_power_w / 1e3,
+            sim.constants.transmission_efficiency * nl.engine_power_w / 1e3,
             nl.load_power_w / 1e3, sim.linear_speed_rpm, sim.linear_rack)
     with atomic_writer(path, "w", newline="") as fh:
         fh.write(",".join(CSV_COLUMNS) + "\n")
@@ -805,9 +820,11 @@ def simulation_summary(sim: Simulation) -> str:
     def rec(x):
         return "not within the run" if math.isinf(x) else _fmt(x, "s")
 
-    rows = [
+    rows = [] if sim.setpoint_step_rpm else [
         ("peak speed deviation", f"{_fmt(m.speed_deviation_rpm, 'rpm')} ({_fmt(m.speed_deviation_pct, '%', 3)})",
-         f"{_fmt(lm.speed_deviation_rpm, 'rpm')} ({_fmt(lm.speed_deviation_pct, '%', 3)})"),
+         f"{_fmt(lm.speed_deviation_rpm, 'rpm')} ({_fmt(lm.speed_deviation_pct, '%', 3)})")]
+    rows += [
+        ("speed change", _fmt(m.speed_change_rpm, "rpm", 4), _fmt(lm.speed_change_rpm, "rpm", 4)),
         ("overshoot (of the step)", _fmt(m.overshoot_pct, "%", 3), _fmt(lm.overshoot_pct, "%", 3)),
         ("recovery to +-1 %", rec(m.recovery_time_s), rec(lm.recovery_time_s)),
         ("steady-state error", _fmt(m.steady_state_error_rpm, "rpm", 3),

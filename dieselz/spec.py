@@ -90,24 +90,28 @@ class Spec:
         return self.governor.is_ideal and self.model.injection_delay_deg == 0.0
 
     def with_overrides(self, period_s=None, damping_ratio=None, speed_measurement=None,
-                       computation_delay=None) -> "Spec":
-        """The spec with CLI overrides applied and checked (``--period``, ``--damping``,
-        ``--measurement``, ``--computation-delay``)."""
+                       computation_delay=None, names=None) -> "Spec":
+        """The spec with overrides applied and checked. Problems name the spec key
+        (``design.period_s``, ...); ``names`` maps a parameter to another name for the
+        messages (the CLI passes its options: ``{"period_s": "--period", ...}``)."""
+        label = {"period_s": "design.period_s", "damping_ratio": "design.damping_ratio",
+                 "speed_measurement": "governor.speed_measurement",
+                 "computation_delay": "governor.computation_delay"} | dict(names or {})
         problems = []
         design, governor = self.design, self.governor
-        if period_s is not None and _check_number(problems, "--period", period_s, lo=0.0, lo_open=True):
+        if period_s is not None and _check_number(problems, label["period_s"], period_s, lo=0.0, lo_open=True):
             design = replace(design, period_s=float(period_s))
-        if damping_ratio is not None and _check_number(problems, "--damping", damping_ratio,
+        if damping_ratio is not None and _check_number(problems, label["damping_ratio"], damping_ratio,
                                                        lo=0.0, hi=1.0, lo_open=True, hi_open=True):
             design = replace(design, damping_ratio=float(damping_ratio))
         if speed_measurement is not None:
             if speed_measurement in SPEED_MEASUREMENTS:
                 governor = replace(governor, speed_measurement=speed_measurement)
             else:
-                problems.append(f"--measurement: must be one of {', '.join(SPEED_MEASUREMENTS)} "
+                problems.append(f"{label['speed_measurement']}: must be one of {', '.join(SPEED_MEASUREMENTS)} "
                                 f"(got {_fmt(speed_measurement)})")
         if computation_delay is not None:
-            if _check(problems, "--computation-delay", "int", ("in", COMPUTATION_DELAYS), computation_delay):
+            if _check(problems, label["computation_delay"], "int", ("in", COMPUTATION_DELAYS), computation_delay):
                 governor = replace(governor, computation_delay=int(computation_delay))
         if problems:
             raise SpecError(problems, self.source)

@@ -200,12 +200,16 @@ _RESULT_COLUMNS = (
     Column("r1", "number", "R(z) = r0 + r1 z^-1 of (34)"),
     Column("gain_margin_db", "number", "gain margin (inf: no phase crossover)"),
     Column("gain_margin_w", "number", "w-plane frequency of the gain margin (inf: the Nyquist point)"),
+    Column("gain_margin_infinite", "flag", "true where the phase never reaches -180 deg (gain margin inf; "
+                                           "JSON null, CSV inf)"),
+    Column("gain_margin_at_nyquist", "flag", "true where the gain margin is at the Nyquist point z = -1"),
     Column("phase_margin_deg", "number", "phase margin"),
     Column("phase_margin_w", "number", "w-plane frequency of the phase margin"),
     Column("sensitivity_peak", "number", "Ms = max |1/(1 + Gc G)| on the unit circle"),
     Column("plant_order", "number", "order n of the sampled plant B(z)/A(z) of the loop"),
     Column("overshoot_pct", "number", "overshoot of the sampled unit set-point step"),
-    Column("rise_time_s", "number", "10 % to 90 % rise time of the step"),
+    Column("rise_time_s", "number", "10 % to 90 % rise time of the step (none where one sample crosses "
+                                    "both: below the period)"),
     Column("settling_time_s", "number", "time after which the step stays within 2 % of final"),
     Column("closed_loop_stable", "flag", "every closed-loop pole inside the unit circle"),
     Column("status", "text", "ok, or why the point has no design (see SWEEP_REASONS)"),
@@ -309,6 +313,8 @@ def design_chunk(spec: Spec, values: dict, count: int) -> dict[str, np.ndarray]:
     out["r1"] = designed(c.r[:, 1])
     out["gain_margin_db"] = designed(mg.gain_margin_db)
     out["gain_margin_w"] = designed(mg.gain_margin_w)
+    out["gain_margin_infinite"] = designed(np.isposinf(mg.gain_margin_db).astype(float))
+    out["gain_margin_at_nyquist"] = designed((np.isinf(mg.gain_margin_w) & np.isfinite(mg.gain_margin_db)).astype(float))
     out["phase_margin_deg"] = designed(mg.phase_margin_deg)
     out["phase_margin_w"] = designed(mg.phase_margin_w)
     out["sensitivity_peak"] = designed(mg.sensitivity_peak)
@@ -547,7 +553,7 @@ class TableWriter(_Writer):
             elif c.kind == "flag":
                 w = max(len(c.name), 5)
             else:
-                w = max(len(c.name), 12)
+                w = max(len(c.name), 10)          # "-0.0360097": 6 significant figures
             widths.append(w)
         cells = [f"%-{w}s" if c.kind == "text" else f"%{w}s" for c, w in zip(columns, widths)]
         if columns and columns[-1].kind == "text":
@@ -583,10 +589,52 @@ def choose_format(fmt: str | None, output: str | None, stdout_is_terminal: bool)
     return "table" if stdout_is_terminal else "csv"
 
 
-def writer_for(fmt: str, fh: TextIO, sweep: Sweep) -> _Writer:
+# The table on a terminal shows these (and the swept axes); --columns chooses any.
+TABLE_COLUMNS = ("controller_gain", "gain_margin_db", "phase_margin_deg", "sensitivity_peak",
+                 "overshoot_pct", "settling_time_s", "status")
+
+
+# Left out first, in this order, when the table is wider than the terminal.
+TABLE_DROP_ORDER = ("settling_time_s", "controller_gain", "sensitivity_peak", "overshoot_pct", "phase_margin_deg")
+
+
+def select_columns(sweep: "Sweep", fmt: str, names: str | None, width: int | None = None) -> tuple[Column, ...]:
+    """The columns written: ``--columns a,b,..`` (in that order), or every column for CSV and
+    JSON and, for the table, the engine, the swept axes and ``TABLE_COLUMNS``, less those of
+    ``TABLE_DROP_ORDER`` needed to fit ``width`` characters (a terminal's). Raises SpecError
+    for an unknown name."""
+    by_name = {c.name: c for c in sweep.columns}
+    if names is not None:
+        chosen = [n.strip() for n in names.split(",") if n.strip()]
+        unknown = [n for n in chosen if n not in by_name]
+        if unknown or not chosen:
+            raise SpecError([f"--columns: unknown column {', '.join(map(repr, unknown)) or '(none given)'} "
+                             f"(expected some of {', '.join(by_name)})"])
+        return tuple(by_name[n] for n in dict.fromkeys(chosen))
+    if fmt != "table":
+        return sweep.columns
+    keys = ["engine"] + [c.name for c in sweep.columns if c.name in
+                         [a.column for a in sweep.axes] or c.name in ("rpm", "power_kw")
+                         and sweep.axis("load")]
+    if not sweep.axis("period_s"):
+        keys.append("period_s")
+    keys += list(TABLE_COLUMNS)
+    chosen = [by_name[n] for n in dict.fromkeys(keys)]
+    if width is not None:
+        names_ = [s.engine.name for s in sweep.specs]
+        for drop in TABLE_DROP_ORDER:
+            if len(TableWriter(io.StringIO(), tuple(chosen), names_)._template % tuple(
+                    c.name for c in chosen)) - 1 <= width:
+                break
+            chosen = [c for c in chosen if c.name != drop]
+    return tuple(chosen)
+
+
+def writer_for(fmt: str, fh: TextIO, sweep: Sweep, columns=None) -> _Writer:
+    columns = sweep.columns if columns is None else columns
     if fmt == "table":
-        return TableWriter(fh, sweep.columns, [s.engine.name for s in sweep.specs])
-    return FORMATS[fmt](fh, sweep.columns)
+        return TableWriter(fh, columns, [s.engine.name for s in sweep.specs])
+    return FORMATS[fmt](fh, columns)
 
 
 # ---------------------------------------------------------------------------- progress
@@ -647,7 +695,7 @@ class Progress:
 
 def run_sweep(spec_paths, *, period=None, damping=None, load=None, measurement=None,
               computation_delay=None, injection_delay=None, fmt=None, output=None,
-              requires=(), plot=None, quiet=False, stdout: TextIO, stderr: TextIO,
+              requires=(), plot=None, quiet=False, columns=None, stdout: TextIO, stderr: TextIO,
               chunk_points: int = CHUNK_POINTS) -> int:
     """The body of ``dieselz sweep``: load, sweep, stream the rows, check, plot.
 
@@ -668,15 +716,22 @@ def run_sweep(spec_paths, *, period=None, damping=None, load=None, measurement=N
     except (AttributeError, ValueError):
         terminal = False
     fmt = choose_format(fmt, output, terminal)
+    width = None
+    if fmt == "table" and output is None and terminal and columns is None:
+        import shutil
+        width = shutil.get_terminal_size().columns
+    shown = select_columns(sweep, fmt, columns, width=width)
     if plot is not None and not plot.lower().endswith(".png"):
         raise SpecError([f"--plot {plot}: must be a .png file"])
+    if plot is not None:
+        _check_writable("--plot", plot)
     keys = ["engine"] + [a.column for a in sweep.axes]
     check = RequirementCheck(requirements, keys)
     collect = _PlotData(sweep) if plot is not None else None
     progress = Progress(None if quiet else stderr, sweep.total_points, after_s=PROGRESS_AFTER_S)
 
     def stream(fh):
-        writer = writer_for(fmt, fh, sweep)
+        writer = writer_for(fmt, fh, sweep, shown)
         writer.begin()
         done = 0
         for chunk in sweep.chunks(chunk_points):
@@ -729,6 +784,17 @@ def run_sweep(spec_paths, *, period=None, damping=None, load=None, measurement=N
     return rows
 
 
+def _check_writable(option: str, path: str) -> None:
+    """Refuse, before any work, an output path whose directory is missing or read-only."""
+    directory = os.path.dirname(os.path.abspath(path))
+    if os.path.isdir(path):
+        raise OutputError(f"{option} {path}: is a directory")
+    if not os.path.isdir(directory):
+        raise OutputError(f"{option} {path}: no such directory {directory}")
+    if not os.access(directory, os.W_OK):
+        raise OutputError(f"{option} {path}: cannot write to {directory} (permission denied)")
+
+
 def _detach(stream) -> None:
     """Point a closed pipe's descriptor at /dev/null so that the exit-time flush is silent."""
     try:
@@ -747,7 +813,8 @@ class _PlotData:
 
     def __init__(self, sweep: Sweep):
         self.sweep = sweep
-        self.keep = ["engine"] + [a.column for a in sweep.axes] + list(PLOT_COLUMNS)
+        # period_s always: a sweep with no numeric axis (one point per file) is drawn against it
+        self.keep = list(dict.fromkeys(["engine", "period_s"] + [a.column for a in sweep.axes] + list(PLOT_COLUMNS)))
         self.parts: dict[str, list] = {k: [] for k in self.keep + ["ok"]}
 
     def add(self, chunk):

@@ -253,7 +253,11 @@ def check_designed_point(i, zeta, t1, t2, d):
     tie = 1e-9
     k10, k90 = int(np.argmax(y >= 0.1)), int(np.argmax(y >= 0.9))
     if np.all(np.abs(y[: k10 + 1] - 0.1) > tie) and np.all(np.abs(y[: k90 + 1] - 0.9) > tie):
-        np.testing.assert_allclose(step.rise_time_s[i] / T, k90 - k10, atol=1e-6)
+        if k90 == k10:             # one sample crosses both: below the period, not 0 s
+            assert np.isnan(step.rise_time_s[i]) and bool(step.rise_below_period[i])
+        else:
+            np.testing.assert_allclose(step.rise_time_s[i] / T, k90 - k10, atol=1e-6)
+            assert not bool(step.rise_below_period[i])
     dev = np.abs(y - 1.0)
     outside = np.nonzero(dev > 0.02)[0]
     settle_k = int(outside[-1]) + 1 if outside.size else 0

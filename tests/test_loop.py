@@ -130,6 +130,9 @@ def test_paper_keys_of_every_report_are_unchanged(tmp_path):
     """report.json's paper keys for every shipped spec are byte-identical (as JSON values) to
     those dieselz wrote before the loop was generalised (tests/data, from commit ae93e02)."""
     golden = json.loads((ROOT / "tests" / "data" / "paper_keys_before_the_loop.json").read_text())
+    # The one value changed on purpose: at T = 1.5 s one sample crosses 10 % and 90 %, which
+    # was reported as a rise time of 0 s (issue "What a new user tripped over", defect 6).
+    intended = {("5rta58_T1.5", "step", "rise_time_s"): None}
     runner = CliRunner()
     for name, case in golden.items():
         res = runner.invoke(main, ["design", str(ROOT / case["spec"]), *case["args"], "--json", "--no-plots",
@@ -138,7 +141,8 @@ def test_paper_keys_of_every_report_are_unchanged(tmp_path):
         rep = json.loads(res.stdout)
         for section, fields in case["report"].items():
             for key, value in fields.items():
-                assert rep[section][key] == value, f"{name}: {section}.{key}"
+                want = intended.get((name, section, key), value)
+                assert rep[section][key] == want, f"{name}: {section}.{key}"
 
 
 # --- the design on the loop -------------------------------------------------------------

@@ -186,8 +186,8 @@ def new_run(tmp_path_factory):
 @pytest.mark.parametrize("how", ["write", "fsync"])
 def test_full_disk_in_the_middle(tmp_path, monkeypatch, new_run, plots, failing, how):
     """A previous run (another damping) is in DIR; the disk fills up while the failing-th file
-    is written. Exit 2 naming ENOSPC; every file is then the old one or the new one, whole;
-    no temporary file is left."""
+    is written. Exit 2 naming ENOSPC; every file is then the old one, whole (a run's files
+    are staged and swapped in together, so DIR never mixes two runs); no temporary file is left."""
     out = tmp_path / "out"
     flags = () if plots else ("--no-plots",)
     new = new_run(out, *flags)
@@ -202,9 +202,7 @@ def test_full_disk_in_the_middle(tmp_path, monkeypatch, new_run, plots, failing,
     assert_clean(res, "No space left on device")
     after = snapshot(out)
     assert set(after) == set(old), sorted(after)          # no temporary or partial file
-    for name, data in after.items():
-        assert data == old[name] or data == new[name], f"{name} is neither the old nor the new file"
-    assert sum(after[n] == new[n] != old[n] for n in after) == failing - 1   # written before the failure
+    assert after == old
     monkeypatch.undo()
     # And a re-run once there is space again replaces everything cleanly.
     res = design(out, *flags)
@@ -221,7 +219,7 @@ def test_full_disk_on_a_first_run_leaves_nothing(tmp_path, monkeypatch):
 
 def test_interrupt_while_writing(tmp_path, monkeypatch, new_run):
     """Ctrl-C between the flush and the rename of the second report: exit 130, no temporary
-    file, the old report.json intact."""
+    file, the old reports intact (both: the run's files are swapped in together)."""
     out = tmp_path / "out"
     new = new_run(out, "--no-plots")
     assert design(out, "--no-plots", "--damping", "0.6").exit_code == 0
@@ -231,8 +229,7 @@ def test_interrupt_while_writing(tmp_path, monkeypatch, new_run):
     assert_clean(res, "interrupted", code=130)
     after = snapshot(out)
     assert set(after) == set(REPORTS)
-    assert after["report.json"] == old["report.json"]
-    assert after["report.md"] == new["report.md"]
+    assert after == old
 
 
 # ---------------------------------------------------------------------------- re-runs

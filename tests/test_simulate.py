@@ -233,7 +233,12 @@ def test_small_load_step_agrees_with_the_linear_model(spec, paper):
     # The load step is an exact time event: there is an output row at t = 1 s.
     assert np.any(sim.nonlinear.time_s == 1.0)
     k1 = engine_constants(spec).propeller_k1_w_s3
-    after = sim.nonlinear.time_s >= 1.0
+    # Two rows at the step's instant, the load before and after it (so the trace integrates).
+    at = np.nonzero(sim.nonlinear.time_s == 1.0)[0]
+    assert at.size == 2
+    omega3 = (sim.nonlinear.speed_rpm[at] / RPM) ** 3
+    assert_allclose(sim.nonlinear.load_power_w[at], [k1 * omega3[0], 1.01 * k1 * omega3[1]], rtol=1e-13)
+    after = np.arange(sim.nonlinear.time_s.size) >= at[1]
     assert_allclose(sim.nonlinear.load_power_w[after],
                     1.01 * k1 * (sim.nonlinear.speed_rpm[after] / RPM) ** 3, rtol=1e-13)
 

@@ -406,30 +406,36 @@ def test_overrides_replace_only_what_is_given():
 
 
 @pytest.mark.parametrize("kwargs, message", [
-    ({"period_s": 0.0}, "--period: must be > 0 (got 0.0)"),
-    ({"period_s": -0.1}, "--period: must be > 0 (got -0.1)"),
-    ({"period_s": math.nan}, "--period: must be finite (got nan)"),
-    ({"period_s": math.inf}, "--period: must be finite (got inf)"),
-    ({"period_s": "abc"}, "--period: must be a number (got 'abc')"),
-    ({"period_s": True}, "--period: must be a number (got true)"),
-    ({"damping_ratio": 0.0}, "--damping: must be > 0 (got 0.0)"),
-    ({"damping_ratio": 1.0}, "--damping: must be < 1 (got 1.0)"),
-    ({"damping_ratio": 1.5}, "--damping: must be < 1 (got 1.5)"),
-    ({"damping_ratio": math.nan}, "--damping: must be finite (got nan)"),
-    ({"damping_ratio": [0.7]}, "--damping: must be a number (got [0.7])"),
+    ({"period_s": 0.0}, "design.period_s: must be > 0 (got 0.0)"),
+    ({"period_s": -0.1}, "design.period_s: must be > 0 (got -0.1)"),
+    ({"period_s": math.nan}, "design.period_s: must be finite (got nan)"),
+    ({"period_s": math.inf}, "design.period_s: must be finite (got inf)"),
+    ({"period_s": "abc"}, "design.period_s: must be a number (got 'abc')"),
+    ({"period_s": True}, "design.period_s: must be a number (got true)"),
+    ({"damping_ratio": 0.0}, "design.damping_ratio: must be > 0 (got 0.0)"),
+    ({"damping_ratio": 1.0}, "design.damping_ratio: must be < 1 (got 1.0)"),
+    ({"damping_ratio": 1.5}, "design.damping_ratio: must be < 1 (got 1.5)"),
+    ({"damping_ratio": math.nan}, "design.damping_ratio: must be finite (got nan)"),
+    ({"damping_ratio": [0.7]}, "design.damping_ratio: must be a number (got [0.7])"),
 ])
 def test_invalid_override_names_the_option(kwargs, message):
+    """The library names the spec key (the CLI names its options: tests/test_cli.py)."""
     spec = load_spec(PAPER_FILE)
     with pytest.raises(SpecError) as info:
         spec.with_overrides(**kwargs)
     assert info.value.problems == [message]
     assert info.value.source == str(PAPER_FILE)
+    with pytest.raises(SpecError) as info:
+        spec.with_overrides(**kwargs, names={"period_s": "--period", "damping_ratio": "--damping"})
+    option = {"design.period_s": "--period", "design.damping_ratio": "--damping"}[message.split(":")[0]]
+    assert info.value.problems == [option + message[message.index(":"):]]
 
 
 def test_both_invalid_overrides_are_reported():
     with pytest.raises(SpecError) as info:
         load_spec(PAPER_FILE).with_overrides(period_s=-1.0, damping_ratio=2.0)
-    assert info.value.problems == ["--period: must be > 0 (got -1.0)", "--damping: must be < 1 (got 2.0)"]
+    assert info.value.problems == ["design.period_s: must be > 0 (got -1.0)",
+                                   "design.damping_ratio: must be < 1 (got 2.0)"]
 
 
 # --- the shipped engines --------------------------------------------------------------------

@@ -27,7 +27,7 @@ SPEC = str(ROOT / "engines" / "5rta58.toml")
 SPEC2 = str(ROOT / "engines" / "w6l32.toml")
 
 RESULT_COLUMNS = ["damping_ratio", "period_s", "controller_gain", "r0", "r1", "gain_margin_db",
-                  "gain_margin_w", "phase_margin_deg", "phase_margin_w", "sensitivity_peak", "plant_order", "overshoot_pct",
+                  "gain_margin_w", "gain_margin_infinite", "gain_margin_at_nyquist", "phase_margin_deg", "phase_margin_w", "sensitivity_peak", "plant_order", "overshoot_pct",
                   "rise_time_s", "settling_time_s", "closed_loop_stable", "status"]
 LOAD_COLUMNS = ["load", "rpm", "power_kw", "fuel_rate_kg_s", "rack"]
 
@@ -295,9 +295,69 @@ def test_table_is_aligned_with_dashes_for_no_value():
     res = run("sweep", SPEC, "--damping", "0.05", "--period", "0.05,3", "--format", "table")
     assert res.exit_code == 0
     lines = res.stdout.splitlines()
-    assert len(lines) == 3 and lines[0].split() == ["engine"] + RESULT_COLUMNS
+    assert len(lines) == 3 and lines[0].split() == ["engine", "damping_ratio", "period_s", "controller_gain",
+                                                    "gain_margin_db", "phase_margin_deg", "sensitivity_peak",
+                                                    "overshoot_pct", "settling_time_s", "status"]
+    assert max(map(len, lines)) <= 165          # the default table (it was about 250 columns)
     assert lines[2].rstrip().endswith("damping_unreachable") and " - " in lines[2]
     assert lines[1].index("ok") == lines[2].index("damping_unreachable") == lines[0].index("status")
+
+
+def test_table_fits_the_terminal_width():
+    """On a terminal the default table drops its least important columns until it fits."""
+    from dieselz import sweep as sw
+    from dieselz.spec import load_spec
+    sweep = sw.Sweep.from_options([load_spec(SPEC)], period="0.05,0.1", damping="0.5,0.7")
+    for width in (80, 100, 120, 200):
+        cols = sw.select_columns(sweep, "table", None, width=width)
+        writer = sw.TableWriter(io.StringIO(), cols, ["Sulzer 5RTA58"])
+        assert len(writer._template % tuple(c.name for c in cols)) - 1 <= max(width, 80) or len(cols) <= 5
+        assert {"engine", "damping_ratio", "period_s", "gain_margin_db", "status"} <= {c.name for c in cols}
+
+
+def test_columns_chooses_and_orders_the_columns():
+    res = run("sweep", SPEC, "--period", "0.05,0.1", "--format", "csv", "--columns", "r1,period_s,status")
+    assert res.exit_code == 0
+    assert res.stdout.splitlines()[0] == "r1,period_s,status"
+    everything = run("sweep", SPEC, "--period", "0.05", "--format", "table", "--columns",
+                     ",".join(["engine"] + RESULT_COLUMNS))
+    assert everything.stdout.splitlines()[0].split() == ["engine"] + RESULT_COLUMNS
+    bad = run("sweep", SPEC, "--columns", "gain,status")
+    assert bad.exit_code == 2 and "--columns: unknown column 'gain'" in bad.stderr
+
+
+def test_nyquist_gain_margin_is_flagged_alike_in_sweep_and_design(tmp_path):
+    """At T = 2 s the 5RTA58's gain margin is at the Nyquist point (w = inf, JSON null):
+    the sweep's flag and the design report's agree."""
+    (row,) = sweep_json(SPEC, "--period", "2")
+    assert row["gain_margin_w"] is None and row["gain_margin_at_nyquist"] is True
+    assert row["gain_margin_infinite"] is False and row["gain_margin_db"] > 0
+    res = run("design", SPEC, "--period", "2", "--json", "--no-plots", "--out", str(tmp_path))
+    margins = json.loads(res.stdout)["margins"]
+    assert margins["gain_margin_at_nyquist"] is True and margins["gain_margin_infinite"] is False
+    assert margins["gain_margin_db"] == row["gain_margin_db"]
+
+
+def test_infinite_gain_margin_is_told_from_no_value_in_json(monkeypatch):
+    """A loop whose phase never reaches -180 deg has GM = inf, written null in JSON: the
+    gain_margin_infinite flag tells it from a point with no design (all null, flags null)."""
+    import dataclasses
+
+    from dieselz import sweep as sw
+    real = sw.design_points
+
+    def no_phase_crossover(**kwargs):
+        d = real(**kwargs)
+        inf = np.full(d.margins.gain_margin_db.shape, np.inf)
+        return dataclasses.replace(d, margins=dataclasses.replace(
+            d.margins, gain_margin_db=inf, gain_margin_w=np.full(inf.shape, np.nan)))
+
+    monkeypatch.setattr(sw, "design_points", no_phase_crossover)
+    rows = sweep_json(SPEC, "--damping", "0.5,0.05", "--period", "1")
+    ok, unreachable = rows
+    assert ok["status"] == "ok" and ok["gain_margin_db"] is None and ok["gain_margin_infinite"] is True
+    assert unreachable["status"] == "damping_unreachable"
+    assert unreachable["gain_margin_db"] is None and unreachable["gain_margin_infinite"] is None
 
 
 # ----------------------------------------------------------------------------- points without a design

@@ -92,8 +92,9 @@ def plot_simulation(sim, path) -> Path:
         for ax in (ax_n, ax_r, ax_z):
             ax.ticklabel_format(axis="y", useOffset=False, style="plain")
         ax_n.set_ylabel("engine speed (rpm)")
-        ax_n.set_title(f"speed: peak deviation {sim.metrics.speed_deviation_pct:.3g} % of {c.rpm0:g} rpm, "
-                       f"recovery to +-1 % in {_seconds(sim.metrics.recovery_time_s)}")
+        first = (f"overshoot {sim.metrics.overshoot_pct:.3g} % of the step" if sim.setpoint_step_rpm
+                 else f"peak deviation {sim.metrics.speed_deviation_pct:.3g} % of {c.rpm0:g} rpm")
+        ax_n.set_title(f"speed: {first}, recovery to +-1 % in {_seconds(sim.metrics.recovery_time_s)}")
         ax_n.legend(loc="best")
         ax_n.tick_params(labelbottom=False)
 

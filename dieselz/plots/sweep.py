@@ -144,9 +144,10 @@ def plot_sweep(table, requirements, path) -> Path:
             handles, labels = ax.get_legend_handles_labels()
             if labels:
                 ax.legend(loc="best")
-        names = ", ".join(dict.fromkeys(table.engines))
+        engines = list(dict.fromkeys(table.engines))
+        names = ", ".join(engines) if len(engines) <= 2 else f"{len(engines)} engines (see the legend)"
         fixed = _fixed(table)
         n_points = len(x_all)
-        fig.suptitle(f"{names}: governor sweep over {x_label.split(' (')[0]}  ({n_points} points"
+        fig.suptitle(f"{names}: governor sweep over {x_label.split(' (')[0]}\n({n_points} points"
                      f"{', ' + fixed if fixed else ''})")
         return save(fig, path)
