@@ -31,6 +31,9 @@ REASONS = {
     "sylvester_singular": "the Sylvester matrix of (17) is singular to working precision "
                           "(a plant zero cancels, or nearly cancels, a plant pole)",
     "degenerate_plant": "the sampled plant is degenerate (non-finite or non-positive b1, b2)",
+    "plant_order_too_high": "the delays make the sampled plant of order above 40 (an injection delay of "
+                            "many periods): the w-plane polynomials of the margins lose their accuracy "
+                            "there; sample slower or shorten the delay",
     "numerically_unreliable": "the closed loop built from the design is unstable or misses the target "
                               "damping by more than 1e-6: the period is too far from the engine's time "
                               "constants for double precision",

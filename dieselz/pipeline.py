@@ -19,10 +19,18 @@ from .design import VERIFY_DAMPING_TOL, Controller, design_controller
 from .engine import LinearModel, linearise, open_loop_step_metrics
 from .errors import DesignError
 from .frequency import Margins, margins, open_loop
-from .sampling import SampledPlant, discretise, firing_interval_s
+from .errors import SpecError
+from .sampling import MEASUREMENTS, SampledPlant, delay_split, discretise, firing_interval_s
 from .spec import Spec
 
-__all__ = ["Design", "Evaluation", "design_points", "design", "evaluate"]
+__all__ = ["Design", "Evaluation", "design_points", "design", "evaluate", "MAX_PLANT_ORDER"]
+
+# The largest order of the sampled plant designed. The margins and Ms come from polynomials
+# in the w-plane whose accuracy falls with the degree: an independent dense-grid check found
+# them sound up to order ~55 (mean speed, two firings of delay) and wrong beyond it; 40 keeps
+# a margin. Such orders need an injection delay of dozens of periods, e.g. 30 deg at a period
+# of a fraction of a millisecond on a slow engine.
+MAX_PLANT_ORDER = 40
 
 
 @dataclass(frozen=True)
@@ -78,6 +86,22 @@ def _by_order(plant: SampledPlant, fn, *row_args):
     groups = [np.nonzero(order == n)[0] for n in orders]
     parts = [fn(plant.take(rows), *(np.asarray(a)[rows] for a in row_args)) for rows in groups]
     return parts, groups
+
+
+def _check_loop(injection_delay_deg, speed_measurement, computation_delay):
+    """Refuse loop inputs that would otherwise be read as something else (SpecError)."""
+    problems = []
+    with np.errstate(invalid="ignore"):
+        if not np.all(np.isfinite(injection_delay_deg) & (injection_delay_deg >= 0.0)):
+            problems.append("injection_delay_deg: must be finite and >= 0 deg")
+        if not np.all(np.isfinite(computation_delay) & (computation_delay >= 0)
+                      & (computation_delay == np.round(computation_delay))):
+            problems.append("computation_delay: must be a whole number of firings >= 0")
+    unknown = sorted(set(np.asarray(speed_measurement).astype(str).tolist()) - set(MEASUREMENTS))
+    if unknown:
+        problems.append(f"speed_measurement: must be one of {', '.join(MEASUREMENTS)} (got {', '.join(map(repr, unknown))})")
+    if problems:
+        raise SpecError(problems)
 
 
 def _design_stages(plant: SampledPlant, zeta):
@@ -175,13 +199,23 @@ def design_points(*, cylinders, stroke, rpm, power_kw, fuel_rate_kg_s, rack, ine
     firing = firing_interval_s(cyl, strk, model.omega_rad_s)
     overridden = np.isfinite(period)
     T = np.where(overridden, period, firing)
+    _check_loop(inj_deg, measurement, delay)
     tau = np.deg2rad(inj_deg) / model.omega_rad_s          # the injection delay at this speed
     mean = measurement == "mean"
     delay = delay.astype(np.int64)
+    # Points whose plant would be of too high an order are refused before it is built (its
+    # arrays grow with the order): they are designed without delays and marked.
+    whole, frac = delay_split(tau, T)
+    too_high = (2 + whole + delay + (frac > 0) + mean) > MAX_PLANT_ORDER
+    if np.any(too_high):
+        tau, delay, mean = (np.where(too_high, 0, v) for v in (tau, delay, mean))
     plant = discretise(model.gain_rpm_per_rack, model.t1_s, model.t2_s, T, tau, mean, delay)
     size = T.size
     parts, groups = _by_order(plant, _design_stages, zeta)
     ev = parts if groups is None else _merge(parts, groups, size)
+    if np.any(too_high):
+        ev = replace(ev, controller=replace(ev.controller, status=np.where(
+            too_high, "plant_order_too_high", ev.controller.status)))
     paper = None
     if compare_paper and not np.all(plant.ideal):
         ideal = discretise(model.gain_rpm_per_rack, model.t1_s, model.t2_s, T)

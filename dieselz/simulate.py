@@ -659,9 +659,11 @@ def simulate(spec, result=None, *, setpoint_step_rpm=0.0, load_step=0.0, load_st
     else:
         basis, ref = "none", math.nan
     periods = np.diff(traj.firing_time_s)
-    fr = traj.firing_rack
+    # The rack in force in the fuel path (after the computation and injection delays), each
+    # row's value held until the next row: what reached the engine, not what was computed.
+    fr = traj.rack
     at_limit = (fr <= c.rack_min + 1e-12) | (fr >= c.rack_max - 1e-12)
-    spans = np.diff(np.append(traj.firing_time_s, traj.time_s[-1]))
+    spans = np.append(np.diff(traj.time_s), 0.0)
     omega_end = y_end[1] if traj.time_s[-1] == y_end[0] else traj.speed_rpm[-1] / RPM_PER_RAD_S
     energy = EnergyBalance(
         shaft_energy_j=float(y_end[3]), load_energy_j=float(y_end[4]),
@@ -700,9 +702,9 @@ METRIC_DOCS = {
     "sampling_period_max_s": "longest interval between injections",
     "max_linear_difference_rpm": "largest |nonlinear - linear| speed",
     "max_linear_difference_pct": "the same, % of the set-point step or of the linear peak deviation",
-    "rack_low_reached": "lowest rack set by the governor",
-    "rack_high_reached": "highest rack set by the governor",
-    "time_at_rack_limit_s": "time with the rack at a limit",
+    "rack_low_reached": "lowest rack in force in the fuel pump (after the delays)",
+    "rack_high_reached": "highest rack in force in the fuel pump (after the delays)",
+    "time_at_rack_limit_s": "time with the rack in force at a limit",
 }
 
 

@@ -142,8 +142,9 @@ _SCHEMA = {
     "model": {
         "transmission_efficiency": ("float", False, ("range", 0.0, 1.0)),
         "pressure_buildup_deg": ("float", False, ("range", 0.0, 720.0)),
-        # [0, 720]: beyond one four-stroke cycle a delay is not an injection delay (and it would
-        # make the sampled plant's order grow without bound)
+        # [0, 720]: beyond one four-stroke cycle a delay is not an injection delay. (The order
+        # of the sampled plant grows with the delay in periods; the pipeline refuses points
+        # above MAX_PLANT_ORDER, as a short --period can make it large.)
         "injection_delay_deg": ("float", False, ("closed", 0.0, 720.0)),
     },
     "governor": {

@@ -318,7 +318,8 @@ def design_chunk(spec: Spec, values: dict, count: int) -> dict[str, np.ndarray]:
     out["phase_margin_deg"] = designed(mg.phase_margin_deg)
     out["phase_margin_w"] = designed(mg.phase_margin_w)
     out["sensitivity_peak"] = designed(mg.sensitivity_peak)
-    out["plant_order"] = np.broadcast_to(res.plant.order.astype(float), (count,))
+    out["plant_order"] = np.broadcast_to(np.where(res.status == "plant_order_too_high", np.nan,
+                                                  res.plant.order.astype(float)), (count,))
     out["overshoot_pct"] = designed(st.overshoot_pct)
     out["rise_time_s"] = designed(st.rise_time_s)
     out["settling_time_s"] = designed(st.settling_time_s)

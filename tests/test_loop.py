@@ -415,3 +415,67 @@ def test_sweep_over_the_loop_options_equals_design(tmp_path):
                        (["--injection-delay", "-1:10:3"], "--injection-delay")):
         bad = runner.invoke(main, ["sweep", str(SPEC), *args])
         assert bad.exit_code == 2 and word in bad.stderr
+
+
+# --- found by an independent review ---------------------------------------------------------
+
+
+def test_a_plant_of_too_high_an_order_is_refused_per_point():
+    """A 30 deg injection delay at T = 1 us is ~40,000 periods: refused as a status before
+    any array of that order is built (it once asked for 84 GiB), the other rows designed."""
+    from dieselz.pipeline import MAX_PLANT_ORDER
+    e = load_spec(SPEC).engine
+    c = dict(cylinders=e.cylinders, stroke=e.stroke, rpm=e.rpm, power_kw=e.power_kw,
+             fuel_rate_kg_s=e.fuel_rate_kg_s, rack=e.rack, inertia_kgm2=e.inertia_kgm2)
+    d = design_points(**c, period_s=[1e-6, 0.1], injection_delay_deg=30.0)
+    assert d.status.tolist() == ["plant_order_too_high", "ok"]
+    tau = np.deg2rad(30.0) / float(d.model.omega_rad_s[0])
+    ok_period = tau / (MAX_PLANT_ORDER - 3)              # order 2 + l + [delta > 0] <= MAX
+    assert str(design_points(**c, period_s=ok_period, injection_delay_deg=30.0).status[0]) == "ok"
+    res = CliRunner().invoke(main, ["sweep", str(SPEC), "--period", "1e-6,0.1", "--injection-delay", "30",
+                                    "--format", "json"])
+    assert res.exit_code == 0
+    rows = json.loads(res.stdout)
+    assert [r["status"] for r in rows] == ["plant_order_too_high", "ok"] and rows[0]["plant_order"] is None
+
+
+@pytest.mark.parametrize("kwargs,word", [
+    ({"injection_delay_deg": np.nan}, "injection_delay_deg"),
+    ({"injection_delay_deg": -10.0}, "injection_delay_deg"),
+    ({"speed_measurement": "Mean"}, "speed_measurement"),
+    ({"computation_delay": 1.7}, "computation_delay"),
+    ({"computation_delay": -1}, "computation_delay"),
+])
+def test_the_library_refuses_bad_loop_inputs(kwargs, word):
+    e = load_spec(SPEC).engine
+    with pytest.raises(SpecError) as info:
+        design_points(cylinders=e.cylinders, stroke=e.stroke, rpm=e.rpm, power_kw=e.power_kw,
+                      fuel_rate_kg_s=e.fuel_rate_kg_s, rack=e.rack, inertia_kgm2=e.inertia_kgm2, **kwargs)
+    assert info.value.problems[0].startswith(word)
+
+
+@pytest.mark.parametrize("delay,injection_deg", [(1, 0.0), (2, 30.0), (0, 100.0)])
+def test_openloop_plot_samples_are_the_delayed_continuous_step(delay, injection_deg):
+    """openloop.png's sampled plant at t = kT is Gp(s)'s continuous step delayed by the
+    computation and injection delays (engine.continuous_step, independent of the sampling)."""
+    from dieselz.engine import continuous_step
+    from dieselz.plots.design import _sampled_step
+    d = design(loop_spec(SPEC, "instant", delay, injection_deg))
+    n = int(d.plant.order[0])
+    T = float(d.period_s[0])
+    tau = np.deg2rad(injection_deg) / float(d.model.omega_rad_s[0])
+    k = np.arange(60)
+    x = _sampled_step(d.plant.b_speed[0, :n], d.plant.a[0, : n + 1], k.size)
+    lag = k * T - delay * T - tau
+    want = np.where(lag > 0, continuous_step(d.model, np.maximum(lag, 0.0)[:, None])[:, 0], 0.0)
+    assert_allclose(x, want, rtol=1e-10, atol=1e-10 * float(d.model.gain_rpm_per_rack[0]))
+
+
+def test_rack_statistics_are_of_the_rack_in_force():
+    """With two firings of computation delay, the last two racks computed never reach the
+    pump within the run: the statistics are of those that did."""
+    s = loop_spec(SPEC, "instant", 2)
+    sim = simulate(s, setpoint_step_rpm=20.0, duration_s=1.0)
+    took_effect = np.concatenate([[s.engine.rack], sim.nonlinear.firing_rack[:-2]])
+    assert sim.rack_high_reached == took_effect.max()
+    assert sim.rack_low_reached == took_effect.min()

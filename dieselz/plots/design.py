@@ -167,7 +167,7 @@ def plot_step(d, path) -> Path:
             ax_u.axhline(0.0, color="0.3", lw=0.8)
         ax_u.set_xlabel("time t (s)")
         ax_u.set_ylabel("rack u\n(fraction of travel)")
-        ax_u.set_xlim(0.0, t[-1])
+        ax_u.set_xlim(0.0, 1.02 * t[-1])        # room for the last sample's marker
         ax_u.legend(loc="upper right")
         return save(fig, path)
 
@@ -477,14 +477,10 @@ def plot_rootlocus(d, path) -> Path:
 
 
 def _sampled_step(b, a, n: int) -> np.ndarray:
-    """Unit-step response of G(z) = (b1 z + b2)/(z^2 + a1 z + a2): the difference equation after (29)."""
-    b1, b2 = b
-    _, a1, a2 = a
-    x = np.zeros(n)
-    for k in range(1, n):
-        x[k] = (-a1 * x[k - 1] - (a2 * x[k - 2] if k >= 2 else 0.0)
-                + b1 + (b2 if k >= 2 else 0.0))
-    return x
+    """Unit-step response of G(z) = B(z)/A(z) at k = 0 .. n-1, b = [b1 .. bm], a = [1, a1 .. am]:
+    the difference equation x(k) = -a1 x(k-1) - .. + b1 u(k-1) + .. (after (29)), any order."""
+    from scipy.signal import lfilter
+    return lfilter(np.concatenate([[0.0], b]), a, np.ones(n))
 
 
 def plot_openloop(d, path) -> Path:
@@ -500,7 +496,11 @@ def plot_openloop(d, path) -> Path:
     y = continuous_step(d.model, t[:, None])[:, 0]
     n = int(math.floor(t_end / T + 1e-9)) + 1
     k = np.arange(n)
-    x = _sampled_step(np.ravel(d.plant.b)[:2], np.ravel(d.plant.a)[:3], n)
+    order = int(_first(d.plant.order)) if d.plant.order is not None else 2
+    b_speed = d.plant.b if d.plant.b_speed is None else d.plant.b_speed
+    x = _sampled_step(np.ravel(b_speed)[:order], np.ravel(d.plant.a)[: order + 1], n)
+    delayed = order > 2 or not bool(np.ravel(d.plant.ideal)[0])
+    t90_paper = _first(d.open_loop_step.time_to_90pct_s)
     # the response is monotone: the 10 % and 90 % times by interpolation of the drawn curve
     t10, t90 = np.interp([0.1 * ks, 0.9 * ks], y, t)
 
@@ -513,7 +513,10 @@ def plot_openloop(d, path) -> Path:
                 label=f"continuous Gp(s) = Ks/((1 + {t1:.4g} s)(1 + {t2:.4g} s))")
         ax.plot(k * T, x, "o", color=_SAMPLES, ms=_marker_size(n, 4.5), mfc="none", mew=1.3,
                 clip_on=False, zorder=3,
-                label=f"sampled ZOH plant G(z), t = kT, T = {T:.4g} s")
+                label=(f"sampled ZOH plant, shaft speed at t = kT, T = {T:.4g} s"
+                       + (" (with the loop's delays)" if delayed else "")))
+        ax.plot([t90_paper], [0.9 * ks], "D", color="0.2", ms=5, zorder=4,
+                label=f"0 → 90 % at {t90_paper:.3g} s (the paper's \"rise time\")")
         for level in (0.1, 0.9):
             ax.axhline(level * ks, color="0.5", lw=0.7, ls=":")
         ax.annotate("", xy=(t90, 0.9 * ks), xytext=(t10, 0.9 * ks),
@@ -529,7 +532,7 @@ def plot_openloop(d, path) -> Path:
                         xytext=(6 if right else -6, 0), textcoords="offset points",
                         ha="left" if right else "right", va="center", fontsize=8.5,
                         bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="0.7"))
-        ax.set_xlim(0.0, t_end)
+        ax.set_xlim(0.0, 1.02 * t_end)          # room for the last sample's marker
         ax.set_ylim(0.0, 1.12 * ks)
         ax.set_xlabel("time t (s)")
         ax.set_ylabel("shaft speed change x (rpm)")
