@@ -820,6 +820,8 @@ def simulation_summary(sim: Simulation) -> str:
         what = "no input (equilibrium)"
 
     def rec(x):
+        if x == 0.0:
+            return "never left the band"
         return "not within the run" if math.isinf(x) else _fmt(x, "s")
 
     rows = [] if sim.setpoint_step_rpm else [

@@ -107,8 +107,10 @@ def plot_step(d, path) -> Path:
     with style():
         fig = figure(8.0, 6.4)
         ax, ax_u = fig.subplots(2, 1, sharex=True, height_ratios=[2.2, 1.0])
-        ax.axhspan(final * (1 - BAND), final * (1 + BAND), color=_LIMIT, alpha=0.10, lw=0,
-                   label=f"±{BAND:.0%} band")
+        ax.axhspan(final * (1 - BAND), final * (1 + BAND), color=_LIMIT, alpha=0.18, lw=0,
+                   label=f"±{BAND:.0%} settling band")
+        for edge in (final * (1 - BAND), final * (1 + BAND)):
+            ax.axhline(edge, color=_LIMIT, lw=0.7, ls=":")
         ax.axhline(final, color=_LIMIT, lw=1.0, ls="--",
                    label=f"final value {final:.4g} rpm (set-point 1 rpm)")
         ax.plot(t_fine, x_fine, color=_SPEED, lw=1.6, zorder=3, label="shaft speed x(t), between samples")
@@ -145,7 +147,7 @@ def plot_step(d, path) -> Path:
                         xy=(t_settle, 0.72 * final), xytext=(6 if right else -6, 0),
                         textcoords="offset points", ha="left" if right else "right", va="center",
                         bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="0.7"))
-        ax.set_ylabel("shaft speed x (rpm)")
+        ax.set_ylabel("shaft speed change x (rpm)\nfrom the operating point")
         ax.set_title(_title(d, "closed-loop unit set-point step (1 rpm)"))
         ax.legend(loc="lower right")
 
@@ -166,7 +168,7 @@ def plot_step(d, path) -> Path:
         if u_lo < 0.0:
             ax_u.axhline(0.0, color="0.3", lw=0.8)
         ax_u.set_xlabel("time t (s)")
-        ax_u.set_ylabel("rack u\n(fraction of travel)")
+        ax_u.set_ylabel("rack change u\n(fraction of travel,\nfrom the operating point)")
         ax_u.set_xlim(0.0, 1.02 * t[-1])        # room for the last sample's marker
         ax_u.legend(loc="upper right")
         return save(fig, path)
@@ -381,10 +383,13 @@ def plot_rootlocus(d, path) -> Path:
         gains.append(k_break * (1.0 - np.linspace(0.0, 0.05, 51) ** 2))
     gains = np.unique(np.concatenate([np.ravel(g) for g in gains]))
     gains = gains[(gains >= 0.0) & (gains <= k_max)]
-    branch, _ = _branches(d.plant, d.controller, gains, z_slow)
+    # Solid up to the stability limit (or 3 Kc), dashed beyond it to the other one.
+    k_solid = min(k_max, k_limit) if math.isfinite(k_limit) else k_max
+    branch, _ = _branches(d.plant, d.controller, gains[gains <= k_solid], z_slow)
     beyond = None
-    if math.isfinite(k_limit) and k_limit > k_max:
-        beyond, _ = _branches(d.plant, d.controller, np.linspace(k_max, k_limit, 400), z_slow)
+    if math.isfinite(k_limit) and abs(k_limit - k_max) > 1e-12 * k_max:
+        beyond, _ = _branches(d.plant, d.controller,
+                              np.linspace(k_solid, max(k_max, k_limit), 400), z_slow)
     at_limit = None
     if math.isfinite(k_limit):
         roots = _branches(d.plant, d.controller, [k_limit], z_slow)[0][0]
@@ -399,10 +404,13 @@ def plot_rootlocus(d, path) -> Path:
             contour = _draw_z_plane(a, zeta_target, labels=a is ax)
             for i in range(branch.shape[-1]):
                 a.plot(branch[:, i].real, branch[:, i].imag, color=_SPEED, lw=1.8,
-                       label=f"root locus, 0 ≤ K ≤ {k_max:.4g} (3 Kc)" if i == 0 else None)
+                       label=(f"root locus, 0 ≤ K ≤ {k_solid:.4g} "
+                              + ("(3 Kc)" if k_solid == k_max else "(the stability limit)")) if i == 0 else None)
                 if beyond is not None:
                     a.plot(beyond[:, i].real, beyond[:, i].imag, color=_SPEED, lw=1.0, ls="--",
-                           label="locus on to the stability limit" if i == 0 else None)
+                           label=("locus on to the stability limit" if k_limit > k_max
+                                  else f"locus beyond the stability limit, to 3 Kc = {k_max:.4g}")
+                           if i == 0 else None)
             if at_limit is not None:
                 a.plot(at_limit.real, at_limit.imag, "D", color=_LIMIT, ms=6, mfc="none", mew=1.5,
                        label=f"stability limit |z| = 1 at K = {k_limit:.4g} (GM {gm:.2f} dB)")
@@ -428,7 +436,11 @@ def plot_rootlocus(d, path) -> Path:
             a.set_ylabel("Im z")
             a.grid(False)
 
-        lab = contour[int(0.25 * (len(contour) - 1))]
+        # the label where the contour is farthest from the locus (it sat on it at zeta = 0.3)
+        locus = np.concatenate([branch.ravel()] + ([beyond.ravel()] if beyond is not None else []))
+        candidates = contour[int(0.12 * len(contour)):int(0.6 * len(contour))]
+        clearance = np.min(np.abs(candidates[:, None] - locus[None, :]), axis=-1)
+        lab = candidates[int(np.argmax(clearance))]
         ax.annotate(f"ζ = {zeta_target:g}", xy=(lab.real, lab.imag), xytext=(0, 12),
                     textcoords="offset points", ha="center", color=_MARGIN, fontsize=9,
                     fontweight="bold")
@@ -468,7 +480,7 @@ def plot_rootlocus(d, path) -> Path:
 
         fig.suptitle(_title(d, "root locus of Gc(z)G(z) against the controller gain K"))
         handles, labels_ = ax.get_legend_handles_labels()
-        fig.legend(handles, labels_, loc="outside lower center", ncol=3)
+        fig.legend(handles, labels_, loc="outside lower center", ncol=3, fontsize=9)
         return save(fig, path)
 
 

@@ -70,8 +70,19 @@ def plot_simulation(sim, path) -> Path:
 
         # Speed: nonlinear engine, linear prediction, set-point and the +-1 % band.
         band = 0.01 * sim.setpoint_rpm
-        ax_n.axhspan(sim.setpoint_rpm - band, sim.setpoint_rpm + band, color="0.85", alpha=0.6,
-                     lw=0, label="set-point +-1 %")
+        # The +-1 % band is drawn by its edges where they fall inside the view; where it is
+        # wider than the response (a small step on a fast engine) shading would fill the
+        # panel and say nothing, so the legend gives its width instead.
+        view = np.concatenate([nl.speed_rpm, sim.linear_speed_rpm, [sim.setpoint_rpm]])
+        v_lo, v_hi = float(view.min()), float(view.max())
+        v_pad = 0.08 * max(v_hi - v_lo, 1e-3 * sim.setpoint_rpm)
+        edges = [e for e in (sim.setpoint_rpm - band, sim.setpoint_rpm + band) if v_lo - v_pad <= e <= v_hi + v_pad]
+        if edges:
+            for k, edge in enumerate(edges):
+                ax_n.axhline(edge, color="0.45", lw=1.0, ls="--",
+                             label=f"set-point ±1 % (±{band:.3g} rpm)" if k == 0 else None)
+        else:
+            ax_n.plot([], [], " ", label=f"set-point ±1 % (±{band:.3g} rpm): beyond this view")
         ax_n.axhline(sim.setpoint_rpm, color=_SETPOINT, lw=0.8, ls=":", label=f"set-point {sim.setpoint_rpm:.6g} rpm")
         ax_n.plot(nl.time_s, nl.speed_rpm, color=_NONLINEAR, lw=1.6,
                   label="nonlinear engine (1)-(5), injections at the firings")
@@ -163,4 +174,6 @@ def plot_simulation(sim, path) -> Path:
 
 
 def _seconds(x: float) -> str:
+    if x == 0.0:
+        return "no time (never left the band)"
     return f"{x:.3g} s" if np.isfinite(x) else "not within the run"

@@ -11,6 +11,8 @@ import math
 from pathlib import Path
 
 import matplotlib
+import matplotlib.cm
+import matplotlib.colors
 import numpy as np
 
 from ._common import figure, save, style
@@ -19,14 +21,13 @@ __all__ = ["plot_sweep"]
 
 _LIMIT = "tab:red"
 _OP_SIGNS = {">=": "≥", "<=": "≤", ">": ">", "<": "<"}
-_MAX_LABELLED = 10                 # legend entries; more lines are coloured but not all named
 
 # column -> (panel title, y label)
 PANELS = {
     "gain_margin_db": ("Gain margin", "gain margin (dB)"),
     "phase_margin_deg": ("Phase margin", "phase margin (deg)"),
     "overshoot_pct": ("Overshoot of the unit set-point step", "overshoot (%)"),
-    "settling_time_s": ("Settling time (±2 %)", "settling time (s)"),
+    "settling_time_s": ("Settling time (±2 %), in whole samples", "settling time (s), a multiple of T"),
 }
 # swept column -> (axis label, short name for legends)
 AXIS_LABELS = {
@@ -107,7 +108,11 @@ def plot_sweep(table, requirements, path) -> Path:
         cmap = matplotlib.colormaps["viridis"]
         colors = ([f"C{i}" for i in range(n_lines)] if n_lines <= 10
                   else [cmap(i / max(n_lines - 1, 1)) for i in range(n_lines)])
-        every = max(1, math.ceil(n_lines / _MAX_LABELLED))
+        # Many lines of one other numeric axis: a colour bar names them all (a legend would
+        # name every few); otherwise one legend outside the panels, so that it covers no line.
+        others = [k for k in table.axes if k != x_name]
+        colorbar_axis = (others[0] if n_lines > 10 and len(others) == 1 and not _is_text(table, others[0])
+                         and len(set(table.engines)) == 1 else None)
         for panel, (ax, (column, (title, ylabel))) in enumerate(zip(axes.ravel(), PANELS.items())):
             y_all = np.asarray(cols[column], dtype=float)
             for k, ((label, mask), color) in enumerate(zip(groups, colors)):
@@ -115,7 +120,10 @@ def plot_sweep(table, requirements, path) -> Path:
                 order = np.argsort(x, kind="stable")
                 x, y = x[order], np.where(np.isfinite(y[order]), y[order], np.nan)
                 # The lines are named once, in the first panel; the others name their limits.
-                show = label if panel == 0 and label and (k % every == 0 or k == n_lines - 1) else None
+                # without a colour bar, at most about 20 lines are named (every few beyond that)
+                every = max(1, math.ceil(n_lines / 20))
+                show = (label if panel == 0 and label and colorbar_axis is None
+                        and (k % every == 0 or k == n_lines - 1) else None)
                 marker = "o" if x.size <= 30 else None
                 ax.plot(x, y, color=color, lw=1.3, marker=marker, ms=3.5, label=show or "_nolegend_")
             if column == "gain_margin_db" and np.any(np.isposinf(y_all)):
@@ -134,16 +142,36 @@ def plot_sweep(table, requirements, path) -> Path:
                 ax.set_ylim(lo, hi)
             bad = ~ok_all
             if np.any(bad):
-                ax.plot(x_all[bad], np.zeros(np.count_nonzero(bad)), linestyle="none", marker="x",
-                        color="0.4", ms=4, transform=ax.get_xaxis_transform(), clip_on=False,
-                        label=f"no design ({np.count_nonzero(bad)} points)")
+                # on the axis, in the colour of the line the point belongs to
+                for (label, mask), color in zip(groups, colors):
+                    sel = bad & mask
+                    if np.any(sel):
+                        ax.plot(x_all[sel], np.zeros(np.count_nonzero(sel)), linestyle="none", marker="x",
+                                color=color, ms=5, mew=1.5, transform=ax.get_xaxis_transform(), clip_on=False)
+                if panel == 0:
+                    ax.plot([], [], linestyle="none", marker="x", color="0.3",
+                            label=f"no design ({np.count_nonzero(bad)} points, on the x axis)")
+            if column == "overshoot_pct":
+                lo, hi = ax.get_ylim()          # ripple of a tenth of a percent is not a wave
+                if hi - lo < 2.0:
+                    mid = 0.5 * (hi + lo)
+                    ax.set_ylim(max(mid - 1.0, min(lo, 0.0)) if lo >= 0 else mid - 1.0, mid + 1.0)
             ax.set_title(title)
             ax.set_ylabel(ylabel)
             if ax in axes[-1]:
                 ax.set_xlabel(x_label)
             handles, labels = ax.get_legend_handles_labels()
-            if labels:
+            if labels and panel > 0:              # the limits of this panel only
                 ax.legend(loc="best")
+        handles, labels = axes.ravel()[0].get_legend_handles_labels()
+        if colorbar_axis is not None:
+            values = np.asarray(cols[colorbar_axis], dtype=float)
+            norm = matplotlib.colors.Normalize(float(values.min()), float(values.max()))
+            bar = fig.colorbar(matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap), ax=axes.ravel().tolist(),
+                               location="right", shrink=0.9, pad=0.02)
+            bar.set_label(f"{AXIS_LABELS.get(colorbar_axis, (colorbar_axis,))[0]} ({n_lines} lines)")
+        if labels:
+            fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 4))
         engines = list(dict.fromkeys(table.engines))
         names = ", ".join(engines) if len(engines) <= 2 else f"{len(engines)} engines (see the legend)"
         fixed = _fixed(table)
