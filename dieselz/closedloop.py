@@ -319,11 +319,10 @@ def intersample_step(model, plant, loop, t_s):
     n = int(np.ceil(t.max() / T - start)) + 2 if t.size else 1
     n = max(n, 1)
     _, u = simulate_step(loop, n)
-    ks = float(np.ravel(model.gain_rpm_per_rack)[0])
-    t1, t2 = float(np.ravel(model.t1_s)[0]), float(np.ravel(model.t2_s)[0])
-    x_fast, x_slow = T / min(t1, t2), T / max(t1, t2)
-    a_, b_ = -x_fast, -x_slow
-    scale = ks * x_fast * x_slow
+    from .sampling import dimensionless_poles
+    hf = None if model.hf_gain_rpm_s2 is None else np.ravel(model.hf_gain_rpm_s2)[:1]
+    a_, b_, scale = (float(v[0]) for v in dimensionless_poles(
+        np.ravel(model.gain_rpm_per_rack)[:1], np.ravel(model.t1_s)[:1], np.ravel(model.t2_s)[:1], T, hf))
     e_a, e_b, e_ab = np.exp(a_), np.exp(b_), float(exp_dd(a_, b_))
     g0, g1 = float(exp_dd2(a_, b_)), float(exp_dd1(a_))
     states = np.zeros((n, 2))

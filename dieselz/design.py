@@ -31,6 +31,10 @@ REASONS = {
     "sylvester_singular": "the Sylvester matrix of (17) is singular to working precision "
                           "(a plant zero cancels, or nearly cancels, a plant pole)",
     "degenerate_plant": "the sampled plant is degenerate (non-finite or non-positive b1, b2)",
+    "no_stable_pole_to_cancel": "the plant's slow pole is an integrator or unstable (model.load_exponent "
+                                "<= 1, e.g. a generator at constant power): the paper's PI, whose zero "
+                                "cancels the slow pole, has no stable pole to cancel; such plants need a "
+                                "pole-placement design, which dieselz does not have yet",
     "plant_order_too_high": "the delays make the sampled plant of order above 40 (an injection delay of "
                             "many periods): the w-plane polynomials of the margins lose their accuracy "
                             "there; sample slower or shorten the delay",
@@ -441,6 +445,8 @@ def design_controller(plant: SampledPlant, damping_ratio) -> Controller:
     target = np.concatenate([pair, others, z_slow[..., None] + 0j, origin], axis=-1)
     _, _, singular, S, rhs = solve_diophantine(plant.a, b, poly_from_roots(target))
     status = np.full(batch, "ok", dtype="<U24")
+    with np.errstate(invalid="ignore"):
+        no_cancel = ~(z_slow < 1.0)       # an integrator (z = 1) or an unstable pole: nothing to cancel
     if n == 2:
         status = np.where(singular | singular_int, "sylvester_singular", status)
     # For n > 2 the controller is (30) as designed and the Diophantine only its cross-check:
@@ -450,6 +456,7 @@ def design_controller(plant: SampledPlant, damping_ratio) -> Controller:
     # (NaN) and the closed loop is verified by its eigenvalues as every design is.
     status = np.where(~reachable, "damping_unreachable", status)
     status = np.where(degenerate, "degenerate_plant", status)
+    status = np.where(no_cancel & ~degenerate, "no_stable_pole_to_cancel", status)
     bad = status != "ok"
     p = np.where(bad[..., None], np.nan, p)
     r = np.where(bad[..., None], np.nan, r)

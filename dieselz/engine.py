@@ -34,37 +34,44 @@ class LinearModel:
     dpe_dmf_j_kg: np.ndarray           # (3): dP_e/dm_f = eta_bth eta_m c.v. = P_e / m_f  [W per kg/s]
     shaft_pe_coeff: np.ndarray         # (4): eta_tr / (J omega), multiplies dP_e   [1/(J s) ... rad/s^2 per W]
     shaft_pl_coeff: np.ndarray         # (4): 1 / (J omega), multiplies dP_l
-    dpl_domega_w_s_rad: np.ndarray     # (5): dP_l/domega = 3 K1 omega^2   [W per rad/s]
-    propeller_k1: np.ndarray           # (5): K1 = eta_tr P_e / omega^3 from the steady state [W s^3]
-    gain_rpm_per_rack: np.ndarray      # (6): Ks
+    dpl_domega_w_s_rad: np.ndarray     # (5): dP_l/domega = k K1 omega^(k-1)   [W per rad/s]
+    propeller_k1: np.ndarray           # (5): K1 = eta_tr P_e / omega^k from the steady state [W s^k]
+    gain_rpm_per_rack: np.ndarray      # (6): Ks (inf for an integrating plant, < 0 for an unstable one)
     t1_s: np.ndarray                   # (6): fast time constant, t1 < t2
-    t2_s: np.ndarray                   # (6): slow time constant
+    t2_s: np.ndarray                   # (6): slow time constant (inf: an integrator; < 0: unstable)
+    load_exponent: np.ndarray = None   # k of the load law P_l = K1 omega^k (3: the propeller law (5))
+    hf_gain_rpm_s2: np.ndarray = None  # g of Gp(s) = g/((s - lambda_f)(s - lambda_s)), rpm/s^2 per rack
 
     @property
     def poles_rad_s(self) -> np.ndarray:
-        """Poles of Gp(s), shape (batch, 2): [-1/T1, -1/T2]."""
+        """Poles of Gp(s), shape (batch, 2): [-1/T1, -1/T2] (0 for an integrator, > 0 unstable)."""
         return np.stack([-1.0 / self.t1_s, -1.0 / self.t2_s], axis=-1)
 
 
 def linearise(rpm, power_kw, fuel_rate_kg_s, rack, inertia_kgm2,
-              transmission_efficiency, pressure_buildup_deg) -> LinearModel:
+              transmission_efficiency, pressure_buildup_deg, load_exponent=3.0) -> LinearModel:
     """Linearise (1)-(5) at the operating point (all arguments broadcast together).
 
-    Small deviations, s the Laplace variable:
+    Small deviations, s the Laplace variable, the load law P_l = K1 omega^k (k = 3: the
+    propeller law (5) of the paper; 1: constant torque; 0: constant power, a generator on an
+    isochronous bus):
       dm_f   = (m_f/F_r) dF_r + (m_f/omega) domega                        (1)
       dP_e   = (P_e/m_f) dm_f / (1 + s tau_c),  tau_c = alpha_v / omega   (2), (3)
       s domega = eta_tr/(J omega) dP_e - 1/(J omega) dP_l                 (4)
-      dP_l   = 3 K1 omega^2 domega,  K1 = eta_tr P_e / omega^3             (5)
+      dP_l   = k K1 omega^(k-1) domega,  K1 = eta_tr P_e / omega^k         (5)
     Eliminating dm_f, dP_e and dP_l:
       domega [(1 + s Tm)(1 + s tau_c) - k_w] = k_F dF_r,  Tm = J omega / (dP_l/domega)
     with k_F = eta_tr (dP_e/dm_f)(dm_f/dF_r)/(dP_l/domega) and k_w likewise with dm_f/domega,
     which is Gp(s) (6) with Ks = k_F/(1 - k_w), T1 T2 = Tm tau_c/(1 - k_w),
-    T1 + T2 = (Tm + tau_c)/(1 - k_w).
+    T1 + T2 = (Tm + tau_c)/(1 - k_w). Multiplied out, the denominator is
+    J omega tau_c s^2 + (J omega + D tau_c) s + (D - E), D = dP_l/domega, E = eta_tr P_e/omega:
+    its constant term (k - 1) eta_tr P_e/omega vanishes for k = 1 (an integrator) and is
+    negative for k < 1 (an unstable pole); for k != 3 the poles are taken from it directly.
     """
-    rpm, power_kw, m_f, rack, J, eta, alpha_deg = np.broadcast_arrays(
+    rpm, power_kw, m_f, rack, J, eta, alpha_deg, k = np.broadcast_arrays(
         *(np.asarray(v, dtype=float) for v in
           (rpm, power_kw, fuel_rate_kg_s, rack, inertia_kgm2,
-           transmission_efficiency, pressure_buildup_deg)))
+           transmission_efficiency, pressure_buildup_deg, load_exponent)))
     omega = rpm / RPM_PER_RAD_S
     p_e = power_kw * 1e3
     dmf_drack = m_f / rack
@@ -73,24 +80,42 @@ def linearise(rpm, power_kw, fuel_rate_kg_s, rack, inertia_kgm2,
     dpe_dmf = p_e / m_f
     shaft_pe = eta / (J * omega)
     shaft_pl = 1.0 / (J * omega)
-    k1 = eta * p_e / omega**3          # steady state of (4): P_l = eta_tr P_e
-    dpl_domega = 3.0 * k1 * omega**2
-    t_m = J * omega / dpl_domega      # shaft-propeller time constant
-    k_f = eta * dpe_dmf * dmf_drack / dpl_domega
-    k_w = eta * dpe_dmf * dmf_domega / dpl_domega   # = 1/3 for this model; kept general
-    scale = 1.0 - k_w
-    gain = k_f / scale * RPM_PER_RAD_S
-    t_sum = (t_m + tau_c) / scale
-    t_prod = t_m * tau_c / scale
-    # Roots of T^2 - t_sum T + t_prod, computed without cancellation.
-    disc = np.sqrt(np.maximum(t_sum**2 - 4.0 * t_prod, 0.0))
-    t2 = 0.5 * (t_sum + disc)
-    t1 = t_prod / t2
+    paper = k == 3.0
+    # The paper's propeller law, computed as it always was (to the last bit) ...
+    k1_3 = eta * p_e / omega**3          # steady state of (4): P_l = eta_tr P_e
+    dpl_3 = 3.0 * k1_3 * omega**2
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        t_m = J * omega / dpl_3            # shaft-propeller time constant
+        k_f = eta * dpe_dmf * dmf_drack / dpl_3
+        k_w = eta * dpe_dmf * dmf_domega / dpl_3   # = 1/3 for this model; kept general
+        scale = 1.0 - k_w
+        gain_3 = k_f / scale * RPM_PER_RAD_S
+        t_sum = (t_m + tau_c) / scale
+        t_prod = t_m * tau_c / scale
+        # Roots of T^2 - t_sum T + t_prod, computed without cancellation.
+        disc = np.sqrt(np.maximum(t_sum**2 - 4.0 * t_prod, 0.0))
+        t2_3 = 0.5 * (t_sum + disc)
+        t1_3 = t_prod / t2_3
+        # ... and any load law k from the multiplied-out denominator a2 s^2 + a1 s + a0.
+        k1 = eta * p_e / omega**k
+        dpl = k * eta * p_e / omega            # k K1 omega^(k-1)
+        a2 = J * omega * tau_c
+        a1 = J * omega + dpl * tau_c
+        a0 = dpl - eta * p_e / omega           # (k - 1) eta_tr P_e / omega
+        root = np.sqrt(np.maximum(a1 * a1 - 4.0 * a2 * a0, 0.0))
+        lam_fast = (-a1 - root) / (2.0 * a2)   # no cancellation; the other from the product
+        lam_slow = a0 / (a2 * lam_fast)
+        hf_gain = eta * dpe_dmf * dmf_drack / a2 * RPM_PER_RAD_S
+        t1_k = -1.0 / lam_fast
+        t2_k = np.where(lam_slow == 0.0, np.inf, -1.0 / np.where(lam_slow == 0.0, 1.0, lam_slow))
+        gain_k = hf_gain / (lam_fast * lam_slow)
     return LinearModel(
         omega_rad_s=omega, dmf_drack_kg_s=dmf_drack, dmf_domega_kg_rad=dmf_domega,
         tau_c_s=tau_c, dpe_dmf_j_kg=dpe_dmf, shaft_pe_coeff=shaft_pe,
-        shaft_pl_coeff=shaft_pl, dpl_domega_w_s_rad=dpl_domega, propeller_k1=k1,
-        gain_rpm_per_rack=gain, t1_s=t1, t2_s=t2)
+        shaft_pl_coeff=shaft_pl, dpl_domega_w_s_rad=np.where(paper, dpl_3, dpl),
+        propeller_k1=np.where(paper, k1_3, k1),
+        gain_rpm_per_rack=np.where(paper, gain_3, gain_k), t1_s=np.where(paper, t1_3, t1_k),
+        t2_s=np.where(paper, t2_3, t2_k), load_exponent=k, hf_gain_rpm_s2=hf_gain)
 
 
 def continuous_step(model: LinearModel, t_s) -> np.ndarray:

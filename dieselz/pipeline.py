@@ -177,7 +177,7 @@ class Design:
 def design_points(*, cylinders, stroke, rpm, power_kw, fuel_rate_kg_s, rack, inertia_kgm2,
                   transmission_efficiency=0.98, pressure_buildup_deg=75.0,
                   damping_ratio=0.7, period_s=None, injection_delay_deg=0.0,
-                  speed_measurement="instant", computation_delay=0, spec=None,
+                  speed_measurement="instant", computation_delay=0, load_exponent=3.0, spec=None,
                   compare_paper=False) -> Design:
     """Run (1)-(38) for a batch of operating points (all arguments broadcast to one 1-D shape).
 
@@ -191,11 +191,11 @@ def design_points(*, cylinders, stroke, rpm, power_kw, fuel_rate_kg_s, rack, ine
     args = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, dtype=float)) for v in (
         cylinders, stroke, rpm, power_kw, fuel_rate_kg_s, rack, inertia_kgm2,
         transmission_efficiency, pressure_buildup_deg, damping_ratio,
-        np.nan if period_s is None else period_s, injection_delay_deg, computation_delay)),
+        np.nan if period_s is None else period_s, injection_delay_deg, computation_delay, load_exponent)),
         np.atleast_1d(np.asarray(speed_measurement)))
-    (cyl, strk, rpm_, pkw, mf, rk, J, eta, alpha, zeta, period, inj_deg, delay, measurement) = (
+    (cyl, strk, rpm_, pkw, mf, rk, J, eta, alpha, zeta, period, inj_deg, delay, k_load, measurement) = (
         np.ravel(a) for a in args)
-    model = linearise(rpm_, pkw, mf, rk, J, eta, alpha)
+    model = linearise(rpm_, pkw, mf, rk, J, eta, alpha, k_load)
     firing = firing_interval_s(cyl, strk, model.omega_rad_s)
     overridden = np.isfinite(period)
     T = np.where(overridden, period, firing)
@@ -209,7 +209,8 @@ def design_points(*, cylinders, stroke, rpm, power_kw, fuel_rate_kg_s, rack, ine
     too_high = (2 + whole + delay + (frac > 0) + mean) > MAX_PLANT_ORDER
     if np.any(too_high):
         tau, delay, mean = (np.where(too_high, 0, v) for v in (tau, delay, mean))
-    plant = discretise(model.gain_rpm_per_rack, model.t1_s, model.t2_s, T, tau, mean, delay)
+    plant = discretise(model.gain_rpm_per_rack, model.t1_s, model.t2_s, T, tau, mean, delay,
+                       hf_gain=model.hf_gain_rpm_s2)
     size = T.size
     parts, groups = _by_order(plant, _design_stages, zeta)
     ev = parts if groups is None else _merge(parts, groups, size)
@@ -218,7 +219,7 @@ def design_points(*, cylinders, stroke, rpm, power_kw, fuel_rate_kg_s, rack, ine
             too_high, "plant_order_too_high", ev.controller.status)))
     paper = None
     if compare_paper and not np.all(plant.ideal):
-        ideal = discretise(model.gain_rpm_per_rack, model.t1_s, model.t2_s, T)
+        ideal = discretise(model.gain_rpm_per_rack, model.t1_s, model.t2_s, T, hf_gain=model.hf_gain_rpm_s2)
         paper_ctrl = design_controller(ideal, zeta)
         parts, groups = _by_order(plant, lambda p, *c: evaluate(p, Controller(*c)),
                                   *(getattr(paper_ctrl, f.name) for f in fields(paper_ctrl)))
@@ -250,7 +251,8 @@ def design(spec: Spec) -> Design:
         pressure_buildup_deg=m.pressure_buildup_deg,
         damping_ratio=d.damping_ratio, period_s=d.period_s,
         injection_delay_deg=m.injection_delay_deg, speed_measurement=g.speed_measurement,
-        computation_delay=g.computation_delay, spec=spec, compare_paper=True)
+        computation_delay=g.computation_delay, load_exponent=m.load_exponent, spec=spec,
+        compare_paper=True)
     status = str(result.status[0])
     if status != "ok":
         raise DesignError(status, f"{spec.engine.name}: no design at damping {d.damping_ratio:g}, "

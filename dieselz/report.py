@@ -150,6 +150,10 @@ def design_report(d, files=()) -> dict:
     return report
 
 
+_LOAD_LAWS = {3.0: "the propeller law (5), the paper's", 1.0: "constant torque",
+              0.0: "constant power, a generator on an isochronous bus"}
+
+
 def _unknowns(n: int) -> list[str]:
     """The unknowns of (17) in its column order: [p_{n-1} .. p1, r_{n-1} .. r0]."""
     return [f"p{k}" for k in range(n - 1, 0, -1)] + [f"r{k}" for k in range(n - 1, -1, -1)]
@@ -237,6 +241,8 @@ def to_markdown(rep: dict) -> str:
         f"| inertia J | {e['inertia_kgm2']:g} kg m² |",
         f"| transmission efficiency | {rep['spec']['model']['transmission_efficiency']:g} |",
         f"| pressure build-up angle α_v | {rep['spec']['model']['pressure_buildup_deg']:g}° |",
+        f"| load law P_l = K1 ω^k | k = {rep['spec']['model'].get('load_exponent', 3.0):g} "
+        f"({_LOAD_LAWS.get(rep['spec']['model'].get('load_exponent', 3.0), 'a load law between them')}) |",
         f"| injection delay | {rep['spec']['model'].get('injection_delay_deg', 0.0):g}° "
         f"({_f(s['injection_delay_s'], 4)} s, {_f(s['injection_delay_samples'], 4)} T) |",
         f"| speed measurement | {s['speed_measurement']} "
@@ -249,7 +255,8 @@ def to_markdown(rep: dict) -> str:
         f"- τ_c = α_v/ω = {_f(m['tau_c_s'], 5)} s  (2)",
         f"- ΔP_e = {_f(co['dpe_dmf_j_per_kg'], 6)} Δm_f  (3), W per kg/s",
         f"- s Δω = {_f(co['shaft_pe_coeff_rad_s2_per_w'], 5)} ΔP_e − {_f(co['shaft_pl_coeff_rad_s2_per_w'], 5)} ΔP_l  (4)",
-        f"- ΔP_l = {_f(co['dpl_domega_w_s_per_rad'], 5)} Δω  (5), K1 = {_f(co['propeller_k1_w_s3'], 6)} W s³",
+        f"- ΔP_l = {_f(co['dpl_domega_w_s_per_rad'], 5)} Δω  (5), K1 = {_f(co['propeller_k1_w_s3'], 6)} "
+        f"W s^{rep['spec']['model'].get('load_exponent', 3.0):g}",
         f"- Gp(s) = {_f(m['gain_rpm_per_rack'], 6)} / ((1 + {_f(m['t1_s'], 5)} s)(1 + {_f(m['t2_s'], 5)} s))"
         f" rpm per unit rack  (6); poles {_f(m['poles_rad_s'][0], 5)}, {_f(m['poles_rad_s'][1], 5)} rad/s",
         f"- open-loop step: rise time (10→90 %) {_f(m['open_loop_rise_time_s'], 4)} s"

@@ -41,7 +41,8 @@ import numpy as np
 
 from ._numerics import exp_dd, exp_dd1, exp_dd2, exp_dd3, exp_phi2
 
-__all__ = ["SampledPlant", "MEASUREMENTS", "firing_interval_s", "zoh", "discretise", "delay_split"]
+__all__ = ["SampledPlant", "MEASUREMENTS", "firing_interval_s", "zoh", "discretise", "delay_split",
+           "dimensionless_poles"]
 
 MEASUREMENTS = ("instant", "mean")
 
@@ -155,14 +156,40 @@ def _tri_b(f):
     return (f[1], f[2])
 
 
-def discretise(gain, t1_s, t2_s, period_s, delay_s=0.0, mean=False, computation_delay=0) -> SampledPlant:
+def dimensionless_poles(gain, t1, t2, T, hf_gain=None):
+    """(a, b, scale) of the dimensionless realisation: a = lambda_fast T <= b = lambda_slow T the
+    poles of Gp(s) times T, and scale = g T^2, g the gain of Gp(s) = g/((s - lambda_f)(s - lambda_s)).
+
+    For the paper's stable plant (0 < T1, T2 finite) a = -T/T_fast, b = -T/T_slow and
+    scale = Ks (T/T1)(T/T2), as the paper's (9)-(12) have always been computed; an integrating
+    (T2 = inf) or unstable (T2 < 0) plant, from another load law, takes its poles -1/T_i and
+    ``hf_gain`` g (its Ks is infinite or negative).
+    """
+    stable = np.isfinite(t1) & np.isfinite(t2) & (t1 > 0) & (t2 > 0) & np.isfinite(gain)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        x_fast = T / np.minimum(t1, t2)
+        x_slow = T / np.maximum(t1, t2)
+        lam1, lam2 = -1.0 / t1, -1.0 / t2
+        lam_f, lam_s = np.minimum(lam1, lam2), np.maximum(lam1, lam2)
+        g = gain * lam_f * lam_s if hf_gain is None else hf_gain
+        a_ = np.where(stable, -x_fast, lam_f * T)
+        b_ = np.where(stable, -x_slow, lam_s * T)
+        scale = np.where(stable, gain * x_fast * x_slow, g * T * T)
+    return a_, b_, scale
+
+
+def discretise(gain, t1_s, t2_s, period_s, delay_s=0.0, mean=False, computation_delay=0,
+               hf_gain=None) -> SampledPlant:
     """The loop's plant G(z) (see the module's docstring), every argument broadcast to one batch.
 
     ``delay_s`` is the injection delay in seconds (>= 0), ``mean`` selects the mean-speed
-    measurement, ``computation_delay`` whole samples (>= 0).
+    measurement, ``computation_delay`` whole samples (>= 0). ``hf_gain`` (rpm/s^2 per rack,
+    ``LinearModel.hf_gain_rpm_s2``) is needed for an integrating or unstable plant
+    (``dimensionless_poles``).
 
     The realisation is dimensionless in time (s' = sT): A = [[b, 1], [0, a]], B = [0, 1],
-    C = [Ks x_fast x_slow, 0] with a = -T/T_fast, b = -T/T_slow, x = T/T_i, so that Phi, Psi and
+    C = [Ks x_fast x_slow, 0] with a = -T/T_fast, b = -T/T_slow, x = T/T_i (``dimensionless_poles``:
+    also an integrator b = 0 or an unstable pole b > 0), so that Phi, Psi and
     Omega are functions of A held as (f(b), f[b, a], f(a)) (Sylvester's formula), their
     entries divided differences of exp: e^{rho A}: (e^{rho b}, rho E[rho a, rho b], e^{rho a});
     Psi(rho): rho phi1(rho x); Omega(rho): rho^2 phi2(rho x).
@@ -173,10 +200,8 @@ def discretise(gain, t1_s, t2_s, period_s, delay_s=0.0, mean=False, computation_
     gain, t1, t2, T, tau = (np.ravel(np.asarray(v, dtype=float)) for v in (gain, t1, t2, T, tau))
     mean = np.ravel(np.asarray(mean, dtype=bool))
     d = np.ravel(np.asarray(d, dtype=np.int64))
-    x_fast = T / np.minimum(t1, t2)
-    x_slow = T / np.maximum(t1, t2)
-    a_, b_ = -x_fast, -x_slow              # a <= b <= 0
-    scale = gain * x_fast * x_slow
+    a_, b_, scale = dimensionless_poles(gain, t1, t2, T, None if hf_gain is None else np.ravel(
+        np.broadcast_to(np.asarray(hf_gain, dtype=float), shape)))
     l, f = delay_split(tau, T)
     r0 = 1.0 - f                           # the part of the interval after the switch
 

@@ -78,13 +78,14 @@ class EngineConstants:
     lag_angle_rad: float               # (2): alpha_v
     inertia_kgm2: float
     transmission_efficiency: float
-    propeller_k1_w_s3: float           # (5): K1 = eta_tr P_e0/omega0^3
+    propeller_k1_w_s3: float           # (5): K1 = eta_tr P_e0/omega0^k (the propeller law: k = 3)
     firing_angle_rad: float            # 2 pi/N (two-stroke), 4 pi/N (four-stroke)
     rack_min: float
     rack_max: float
     injection_delay_rad: float = 0.0   # crank angle from the pump's sample to the pressure build-up
     mean_measurement: bool = False     # the governor reads the mean speed over the last interval
     computation_delay: int = 0         # firings between a measurement and the injection that uses it
+    load_exponent: float = 3.0         # P_l = K1 omega^k (3: the propeller law (5))
 
     @property
     def rpm0(self) -> float:
@@ -102,12 +103,13 @@ def engine_constants(spec) -> EngineConstants:
         power_per_fuel_j_kg=p0 / e.fuel_rate_kg_s,
         lag_angle_rad=math.radians(m.pressure_buildup_deg),
         inertia_kgm2=e.inertia_kgm2, transmission_efficiency=m.transmission_efficiency,
-        propeller_k1_w_s3=m.transmission_efficiency * p0 / omega0**3,
+        propeller_k1_w_s3=m.transmission_efficiency * p0 / omega0**m.load_exponent,
         firing_angle_rad=math.pi * e.stroke / e.cylinders,
         rack_min=0.0, rack_max=e.rack_max,
         injection_delay_rad=math.radians(m.injection_delay_deg),
         mean_measurement=spec.governor.speed_measurement == "mean",
-        computation_delay=int(spec.governor.computation_delay))
+        computation_delay=int(spec.governor.computation_delay),
+        load_exponent=float(m.load_exponent))
 
 
 def engine_derivatives(omega, power_w, rack, k1, c: EngineConstants):
@@ -118,7 +120,7 @@ def engine_derivatives(omega, power_w, rack, k1, c: EngineConstants):
     fuel = c.pump_kg_rad * rack * omega                                   # (1)
     target = c.power_per_fuel_j_kg * fuel                                 # (3)
     dpower = (target - power_w) * omega / c.lag_angle_rad                 # (2): tau_c = alpha_v/omega
-    load = k1 * omega**3                                                  # (5)
+    load = k1 * omega**c.load_exponent                                    # (5): K1 omega^k
     domega = (c.transmission_efficiency * power_w - load) / (c.inertia_kgm2 * omega)   # (4)
     return domega, dpower, fuel, load
 
@@ -456,7 +458,7 @@ def _run_nonlinear(c: EngineConstants, r0, r1, setpoint_rpm, load_step, t_load, 
     omega = ys[:, 1]
     traj = Trajectory(
         time_s=ys[:, 0], crank_angle_rad=theta_all, speed_rpm=omega * RPM_PER_RAD_S,
-        rack=np.concatenate(rows_rack), engine_power_w=ys[:, 2], load_power_w=k1_rows * omega**3,
+        rack=np.concatenate(rows_rack), engine_power_w=ys[:, 2], load_power_w=k1_rows * omega**c.load_exponent,
         is_firing=np.concatenate(rows_fire), firing_time_s=np.array(fire_t),
         firing_speed_rpm=np.array(fire_n), firing_rack=np.array(fire_rack))
     return traj, y, injected

@@ -51,6 +51,9 @@ class Model:
     # Crank angle from the pump's sample of the rack to the start of the pressure build-up
     # (2): a transport delay on the rack path, at the operating speed. 0: the paper.
     injection_delay_deg: float = 0.0
+    # k of the load law P_l = K1 omega^k: 3 the propeller law (5) (the paper), 1 constant
+    # torque, 0 constant power (a generator on an isochronous bus).
+    load_exponent: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -146,6 +149,8 @@ _SCHEMA = {
         # of the sampled plant grows with the delay in periods; the pipeline refuses points
         # above MAX_PLANT_ORDER, as a short --period can make it large.)
         "injection_delay_deg": ("float", False, ("closed", 0.0, 720.0)),
+        # [0, 4]: from a constant-power generator (0) past the propeller law (3) to a fan-like load
+        "load_exponent": ("float", False, ("closed", 0.0, 4.0)),
     },
     "governor": {
         "speed_measurement": ("str", False, ("in", SPEED_MEASUREMENTS)),

@@ -296,7 +296,8 @@ def design_chunk(spec: Spec, values: dict, count: int) -> dict[str, np.ndarray]:
         pressure_buildup_deg=m.pressure_buildup_deg, damping_ratio=zeta, period_s=period,
         injection_delay_deg=values.get("injection_delay_deg", m.injection_delay_deg),
         speed_measurement=values.get("speed_measurement", g.speed_measurement),
-        computation_delay=values.get("computation_delay", g.computation_delay))
+        computation_delay=values.get("computation_delay", g.computation_delay),
+        load_exponent=m.load_exponent)
     status = np.broadcast_to(res.status, (count,))
     if load is not None:
         status = np.where(np.asarray(rack) > FULL_RACK, "rack_above_full", status)
@@ -709,6 +710,11 @@ def run_sweep(spec_paths, *, period=None, damping=None, load=None, measurement=N
     from .spec import load_spec
 
     specs = [load_spec(p) for p in spec_paths]
+    if load is not None:
+        for s in specs:
+            if s.model.load_exponent != 3.0:
+                raise SpecError([f"--load: moves the operating point along the propeller law (5), P ~ rpm^3; "
+                                 f"{s.source}: model.load_exponent = {s.model.load_exponent:g}"])
     sweep = Sweep.from_options(specs, period=period, damping=damping, load=load, measurement=measurement,
                                computation_delay=computation_delay, injection_delay=injection_delay)
     requirements = [parse_requirement(r, sweep.columns) for r in requires]
