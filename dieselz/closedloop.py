@@ -92,8 +92,12 @@ def close_loop(plant: SampledPlant, ctrl: Controller) -> ClosedLoop:
     p, r = ctrl.p, ctrl.r
     m = p.shape[-1] - 1
     d_c = r[..., 0]
-    # Gc = r0 + (R - r0 P)/P; observable canonical form of the strictly proper part.
+    # Gc = r0 + (R - r0 P)/P; observable canonical form of the strictly proper part. With a
+    # set-point path T (two degrees of freedom) the controller has two inputs sharing its
+    # states: u = (T w - R y)/P; the paper's PI has T = R (u = R e/P).
+    t = r if getattr(ctrl, "t", None) is None else ctrl.t
     rem = r[..., 1:] - r[..., :1] * p[..., 1:]   # [n1 .. nm]
+    rem_t = t[..., 1:] - t[..., :1] * p[..., 1:]
     a_c = np.zeros(batch + (m, m))
     a_c[..., :, 0] = -p[..., 1:]
     if m > 1:
@@ -109,14 +113,14 @@ def close_loop(plant: SampledPlant, ctrl: Controller) -> ClosedLoop:
     a_s[..., :m, m:] = -b_c[..., :, None] * c[..., None, :]
     a_s[..., m:, :m] = h[..., :, None] * c_c[..., None, :]
     a_s[..., m:, m:] = phi - d_c[..., None, None] * h[..., :, None] * c[..., None, :]
-    b_s = np.concatenate([b_c, h * d_c[..., None]], axis=-1)
+    b_s = np.concatenate([rem_t, h * t[..., :1]], axis=-1)
     c_s = np.concatenate([np.zeros(batch + (m,)), c_x], axis=-1)
     d_s = np.zeros(batch)
     # (25) as polynomials: num = R B_x, den = P A + R B (monic, degree n+m), cf. (15), (38).
     rb = polymul(r, b)
     den = polymul(p, a)
     den[..., 1:] += rb
-    num = rb if b_x is b else polymul(r, b_x)
+    num = rb if (b_x is b and (t is r or np.array_equal(t, r, equal_nan=True))) else polymul(t, b_x)
     finite = np.all(np.isfinite(a_s), axis=(-2, -1))
     poles = np.full(batch + (size,), np.nan + 0j)
     if np.any(finite):
@@ -287,12 +291,13 @@ def simulate_step(loop: ClosedLoop, n_samples: int):
     c_c = loop.c_c.reshape(-1, m)[0]
     d_c = float(np.ravel(loop.d_c)[0])
     c_y = loop.c.reshape(-1, loop.c.shape[-1])[0]
+    d_t = float(np.ravel(loop.b_s)[-1])          # t0: the set-point's direct path into u (h = e_n)
     q = np.zeros(a_s.shape[0])
     x = np.empty(n_samples)
     u = np.empty(n_samples)
     for k in range(n_samples):
         x[k] = c_s @ q
-        u[k] = c_c @ q[:m] + d_c * (1.0 - c_y @ q[m:])
+        u[k] = c_c @ q[:m] + d_t - d_c * (c_y @ q[m:])
         q = a_s @ q + b_s
     return x, u
 

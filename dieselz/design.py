@@ -22,6 +22,7 @@ __all__ = [
     "Controller", "REASONS", "damping_gain", "sylvester_matrix", "solve_diophantine",
     "solve_diophantine_integral",
     "poly_from_roots", "design_controller", "damping_of", "contour_gain", "polyval", "poly_roots",
+    "design_place", "place_poles", "solve_rst", "FAST_FACTOR",
 ]
 
 # Why a point has no design. The sweep prints these in its status column.
@@ -35,6 +36,8 @@ REASONS = {
                                 "<= 1, e.g. a generator at constant power): the paper's PI, whose zero "
                                 "cancels the slow pole, has no stable pole to cancel; such plants need a "
                                 "pole-placement design, which dieselz does not have yet",
+    "no_wn_meets_ms": "no natural frequency of the pair keeps every closed-loop pole inside the unit "
+                      "circle with Ms below design.max_sensitivity",
     "plant_order_too_high": "the delays make the sampled plant of order above 40 (an injection delay of "
                             "many periods): the w-plane polynomials of the margins lose their accuracy "
                             "there; sample slower or shorten the delay",
@@ -70,6 +73,11 @@ class Controller:
     status: np.ndarray
     diophantine_r: np.ndarray      # r0, r1 as (33) returns them, p1 = -1 imposed
     diophantine_z3: np.ndarray     # the third pole (33) returns: the cancelled slow pole
+    t: np.ndarray = None           # set-point path T(z) (None: T = R, the paper's one degree of freedom)
+    s: np.ndarray = None           # "place": S(z) = (z - 1) S'(z), before the droop (P = S + kappa R)
+    natural_frequency_rad_s: np.ndarray = None   # "place": the pair's wn
+    droop_rpm_per_rack: np.ndarray = None        # "place": kappa, the droop in the loop
+    method: np.ndarray = None                     # "cancel" or "place" (None: "cancel")
 
     @property
     def ok(self) -> np.ndarray:
@@ -466,7 +474,9 @@ def design_controller(plant: SampledPlant, damping_ratio) -> Controller:
         damping_ratio=zeta, gain=r[..., 0], zero=zero, r=r, p=p,
         target_poles=np.where(bad[..., None], np.nan, target),
         sylvester=S, rhs=rhs, status=status,
-        diophantine_r=np.where(bad[..., None], np.nan, r_dio), diophantine_z3=np.where(bad, np.nan, z3))
+        diophantine_r=np.where(bad[..., None], np.nan, r_dio), diophantine_z3=np.where(bad, np.nan, z3),
+        t=r, s=p, natural_frequency_rad_s=np.full(batch, np.nan), droop_rpm_per_rack=np.zeros(batch),
+        method=np.full(batch, "cancel", dtype="<U6"))
 
 
 def root_locus(plant: SampledPlant, ctrl: Controller, gains) -> np.ndarray:
@@ -485,3 +495,110 @@ def root_locus(plant: SampledPlant, ctrl: Controller, gains) -> np.ndarray:
     k = np.asarray(gains, dtype=float)
     roots = poly_roots(pa[None, :] + k[:, None] * rb[None, :])
     return np.sort_complex(roots)
+
+
+# --------------------------------------------------------------------------------------
+# Pole placement: an RST governor from the Diophantine equation, for any plant
+
+# Where the closed-loop poles go besides the dominant pair: each stable plant pole stays
+# where it is (the controller cancels it, as the paper's PI cancels the slow pole), and each
+# unstable or integrating plant pole, and the n - 2 poles left over, go to exp(-FAST_FACTOR wn T):
+# real, three times faster than the pair's natural frequency, so that the pair dominates
+# (auxiliary poles a few times faster than the dominant ones: Astrom and Wittenmark,
+# "Computer-Controlled Systems", 3rd ed., sec. 5.3). On the 5RTA58 as a constant-power
+# generator the lowest Ms over wn is 1.74 with 1 wn, 1.65 with 2 wn, 1.56 with 3 wn.
+FAST_FACTOR = 3.0
+
+
+def solve_rst(a, b, d_coeffs, deg_p):
+    """Solve a P + b R = d for P of degree ``deg_p`` and R of degree deg(a) - 1.
+
+    ``a`` (batch, N+1) monic, ``b`` (batch, N) (degree <= N - 1, padded), ``d_coeffs`` monic of
+    degree N + deg_p (descending). P is not forced monic: with a droop b has full degree
+    N - 1 and the top coefficient of d is shared by both products. The Sylvester system:
+    columns the shifted copies of a (for p_0 .. p_deg_p) and of b (for r_0 .. r_{N-1}), rows
+    the coefficients of z^0 .. z^{N+deg_p}: square, and regular where a and b are coprime.
+    Returns (p, r, singular, matrix, rhs), p and r descending.
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    N = a.shape[-1] - 1
+    size = N + deg_p + 1
+    batch = a.shape[:-1]
+    a_asc, b_asc = a[..., ::-1], b[..., ::-1]
+    rhs = np.asarray(d_coeffs, dtype=float)[..., ::-1].copy()
+    M = np.zeros(batch + (size, size))
+    for i in range(deg_p + 1):                      # p_i z^i a(z)
+        M[..., i:i + N + 1, i] = a_asc
+    for i in range(N):                              # r_i z^i b(z)
+        M[..., i:i + N, deg_p + 1 + i] = b_asc
+    x, singular = _solve_equilibrated(M, rhs)
+    p = x[..., : deg_p + 1][..., ::-1]
+    r = x[..., deg_p + 1:][..., ::-1]
+    return p, r, singular, M, rhs
+
+
+def place_poles(plant: SampledPlant, zeta, wn_t):
+    """The 2n desired closed-loop poles: the pair at damping ``zeta`` and natural frequency
+    ``wn_t`` = wn T (per sample), each stable plant pole kept, and the unstable or integrating
+    plant poles and n - 2 more at exp(-FAST_FACTOR wn T)."""
+    n = plant.b.shape[-1]
+    zeta = np.asarray(zeta, dtype=float)
+    s = wn_t * (-zeta + 1j * np.sqrt(1.0 - zeta * zeta))
+    pair = np.stack([np.exp(s), np.exp(np.conj(s))], axis=-1)
+    fast = np.exp(-FAST_FACTOR * wn_t)
+    kept = np.where(np.abs(plant.poles) < 1.0, plant.poles, fast[..., None])
+    extra = np.broadcast_to(fast[..., None], fast.shape + (n - 2,))
+    return np.concatenate([pair, kept.astype(complex), extra.astype(complex)], axis=-1)
+
+
+def design_place(plant: SampledPlant, damping_ratio, natural_frequency_rad_s, droop_rpm_per_rack=0.0):
+    """The RST governor by pole assignment (the Diophantine equation (15)-(17) with an
+    integrator), for plants of one order n, stable or not.
+
+    u(k) from P(z) u = T(z) w - R(z) y: the feedback R/S with S = (z - 1) S' (integral
+    action), deg S = deg R = n; a droop of kappa rpm per unit rack lowers the set-point by
+    kappa u, which is part of the designed loop: P = S + kappa R, and
+    (z - 1) A S' + (B + kappa A) R = D, D the 2n poles of ``place_poles``. T = t0 D/D_pair with
+    t0 = D_pair(1)/B(1): the set-point step is X/W = t0 B_x / D_pair, shaped by the designed pair
+    (and the plant's zeros), not by the controller's. P, R, T are scaled so that P is monic.
+    """
+    a, b = plant.a, plant.b
+    n = b.shape[-1]
+    batch = b.shape[:-1]
+    T = plant.period_s
+    zeta = np.broadcast_to(np.asarray(damping_ratio, dtype=float), batch)
+    wn = np.broadcast_to(np.asarray(natural_frequency_rad_s, dtype=float), batch)
+    kappa = np.broadcast_to(np.asarray(droop_rpm_per_rack, dtype=float), batch)
+    degenerate = ~(np.all(np.isfinite(b), axis=-1) & np.all(np.isfinite(a), axis=-1)
+                   & np.isfinite(wn) & (wn > 0) & np.isfinite(T))
+    safe_wn = np.where(degenerate, 1.0, wn)
+    target = place_poles(plant, zeta, safe_wn * T)
+    d_coeffs = poly_from_roots(target)
+    a_int = np.concatenate([a, np.zeros(batch + (1,))], axis=-1)
+    a_int[..., 1:] -= a                                         # (z - 1) A(z)
+    b_tilde = kappa[..., None] * a + np.concatenate([np.zeros(batch + (1,)), b], axis=-1)   # B + kappa A
+    s_prime, r, singular, M, rhs = solve_rst(a_int, b_tilde, d_coeffs, n - 1)
+    s = np.concatenate([s_prime, np.zeros(batch + (1,))], axis=-1)
+    s[..., 1:] -= s_prime                                       # (z - 1) S'
+    p = s + kappa[..., None] * r
+    pair_poly = poly_from_roots(target[..., :2])
+    rest_poly = poly_from_roots(target[..., 2:])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t0 = pair_poly.sum(axis=-1) / b.sum(axis=-1)            # D_pair(1)/B(1)
+        lead = p[..., :1]
+        p, r, s = p / lead, r / lead, s / lead
+        t = t0[..., None] * rest_poly / lead
+    status = np.full(batch, "ok", dtype="<U24")
+    status = np.where(singular, "sylvester_singular", status)
+    status = np.where(degenerate, "degenerate_plant", status)
+    bad = status != "ok"
+    nan = np.nan
+    return Controller(
+        damping_ratio=zeta, gain=np.where(bad, nan, r[..., 0]), zero=np.full(batch, nan),
+        r=np.where(bad[..., None], nan, r), p=np.where(bad[..., None], nan, p),
+        target_poles=np.where(bad[..., None], nan, target), sylvester=M, rhs=rhs, status=status,
+        diophantine_r=np.where(bad[..., None], nan, r), diophantine_z3=np.full(batch, nan),
+        t=np.where(bad[..., None], nan, t), s=np.where(bad[..., None], nan, s),
+        natural_frequency_rad_s=np.where(bad, nan, wn), droop_rpm_per_rack=kappa,
+        method=np.full(batch, "place", dtype="<U6"))

@@ -15,10 +15,10 @@ from functools import cached_property
 import numpy as np
 
 from .closedloop import ClosedLoop, StepMetrics, close_loop, step_metrics
-from .design import VERIFY_DAMPING_TOL, Controller, design_controller
+from .design import VERIFY_DAMPING_TOL, Controller, design_controller, design_place
 from .engine import LinearModel, linearise, open_loop_step_metrics
 from .errors import DesignError
-from .frequency import Margins, margins, open_loop
+from .frequency import Margins, margins, open_loop, sensitivity_peak
 from .errors import SpecError
 from .sampling import MEASUREMENTS, SampledPlant, delay_split, discretise, firing_interval_s
 from .spec import Spec
@@ -77,13 +77,15 @@ def _merge(parts, groups, size):
     return type(parts[0])(**values)
 
 
-def _by_order(plant: SampledPlant, fn, *row_args):
-    """``fn(plant_of_one_order, *args_of_those_rows)`` for each order in the batch, merged."""
+def _by_order(plant: SampledPlant, fn, *row_args, key=None):
+    """``fn(plant_of_one_order, *args_of_those_rows)`` for each order in the batch (and value
+    of ``key``, e.g. the method), merged."""
     order = np.ravel(plant.order)
-    orders = np.unique(order)
+    code = order if key is None else order * 2 + np.ravel(key)
+    orders = np.unique(code)
     if orders.size == 1:
         return fn(plant.take(np.arange(order.size)), *row_args), None
-    groups = [np.nonzero(order == n)[0] for n in orders]
+    groups = [np.nonzero(code == n)[0] for n in orders]
     parts = [fn(plant.take(rows), *(np.asarray(a)[rows] for a in row_args)) for rows in groups]
     return parts, groups
 
@@ -104,9 +106,64 @@ def _check_loop(injection_delay_deg, speed_measurement, computation_delay):
         raise SpecError(problems)
 
 
-def _design_stages(plant: SampledPlant, zeta):
-    """Design and evaluate on plants of one order; returns (controller, Evaluation)."""
-    ctrl = design_controller(plant, zeta)
+# The automatic natural frequency of "place": the per-sample wn T searched on this many points
+# log-spaced from WN_T_MIN up to the pair's Nyquist angle, then bisected to full precision.
+_WN_GRID = 48
+WN_T_MIN = 1e-3
+_BISECTIONS = 60
+
+
+def _feasible(plant, zeta, wn, kappa, ms_max):
+    """Every closed-loop pole inside the unit circle and Ms <= ms_max, for these wn."""
+    ctrl = design_place(plant, zeta, wn, kappa)
+    loop = close_loop(plant, ctrl)
+    num, den = open_loop(plant, ctrl)
+    ms = sensitivity_peak(num, den, plant.period_s)[0]
+    with np.errstate(invalid="ignore"):
+        return (ctrl.status == "ok") & loop.stable & (ms <= ms_max)
+
+
+def automatic_wn(plant: SampledPlant, zeta, kappa, ms_max):
+    """The largest wn whose design is stable with Ms <= ``ms_max`` (NaN where none is): the
+    feasible grid point below the first infeasible one from the top, then bisection between
+    them to full precision (the answer is not a grid value). wn T stays below the angle at
+    which the pair would reach the negative real axis."""
+    rows = plant.period_s.shape[0]
+    T = plant.period_s
+    zeta = np.broadcast_to(zeta, (rows,))
+    top = 0.95 * np.pi / np.sqrt(1.0 - zeta * zeta)
+    s = np.linspace(0.0, 1.0, _WN_GRID)
+    grid_t = WN_T_MIN * (top[:, None] / WN_T_MIN) ** s                    # (rows, G) of wn T
+    rep = np.repeat(np.arange(rows), _WN_GRID)
+    ok = _feasible(plant.take(rep), zeta[rep], (grid_t / T[:, None]).ravel(),
+                   np.broadcast_to(kappa, (rows,))[rep], np.broadcast_to(ms_max, (rows,))[rep])
+    ok = ok.reshape(rows, _WN_GRID)
+    # the largest feasible grid point; above it the next (infeasible) one, or the top itself
+    idx = _WN_GRID - 1 - np.argmax(ok[:, ::-1], axis=-1)
+    found = np.any(ok, axis=-1)
+    lo = np.take_along_axis(grid_t, idx[:, None], axis=-1)[:, 0]
+    at_top = idx == _WN_GRID - 1
+    hi = np.where(at_top, lo, np.take_along_axis(grid_t, np.minimum(idx + 1, _WN_GRID - 1)[:, None], axis=-1)[:, 0])
+    for _ in range(_BISECTIONS):
+        mid = np.sqrt(lo * hi)
+        good = _feasible(plant, zeta, mid / T, kappa, ms_max)
+        lo = np.where(good & ~at_top, mid, lo)
+        hi = np.where(good | at_top, hi, mid)
+        if np.all((hi - lo) <= 4 * np.finfo(float).eps * hi):
+            break
+    return np.where(found, lo / T, np.nan)
+
+
+def _design_stages(plant: SampledPlant, zeta, place=None, wn=None, kappa=None, ms_max=None):
+    """Design and evaluate on plants of one order (and one method); returns an Evaluation."""
+    if place is not None and np.all(place):
+        auto = ~np.isfinite(wn)
+        if np.any(auto):
+            wn = np.where(auto, automatic_wn(plant, zeta, kappa, ms_max), wn)
+        ctrl = design_place(plant, zeta, wn, kappa)
+        ctrl = replace(ctrl, status=np.where(auto & ~np.isfinite(wn), "no_wn_meets_ms", ctrl.status))
+    else:
+        ctrl = design_controller(plant, zeta)
     loop = close_loop(plant, ctrl)
     # Never call a point "ok" whose own closed loop is unstable or off the target damping
     # (possible only far outside the model's time scales, where rounding takes over).
@@ -177,8 +234,9 @@ class Design:
 def design_points(*, cylinders, stroke, rpm, power_kw, fuel_rate_kg_s, rack, inertia_kgm2,
                   transmission_efficiency=0.98, pressure_buildup_deg=75.0,
                   damping_ratio=0.7, period_s=None, injection_delay_deg=0.0,
-                  speed_measurement="instant", computation_delay=0, load_exponent=3.0, spec=None,
-                  compare_paper=False) -> Design:
+                  speed_measurement="instant", computation_delay=0, load_exponent=3.0,
+                  method="cancel", natural_frequency_rad_s=np.nan, max_sensitivity=1.6, droop_pct=0.0,
+                  spec=None, compare_paper=False) -> Design:
     """Run (1)-(38) for a batch of operating points (all arguments broadcast to one 1-D shape).
 
     ``period_s`` None (or NaN entries) means the firing interval. ``injection_delay_deg``
@@ -191,10 +249,13 @@ def design_points(*, cylinders, stroke, rpm, power_kw, fuel_rate_kg_s, rack, ine
     args = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, dtype=float)) for v in (
         cylinders, stroke, rpm, power_kw, fuel_rate_kg_s, rack, inertia_kgm2,
         transmission_efficiency, pressure_buildup_deg, damping_ratio,
-        np.nan if period_s is None else period_s, injection_delay_deg, computation_delay, load_exponent)),
-        np.atleast_1d(np.asarray(speed_measurement)))
-    (cyl, strk, rpm_, pkw, mf, rk, J, eta, alpha, zeta, period, inj_deg, delay, k_load, measurement) = (
-        np.ravel(a) for a in args)
+        np.nan if period_s is None else period_s, injection_delay_deg, computation_delay, load_exponent,
+        np.nan if natural_frequency_rad_s is None else natural_frequency_rad_s, max_sensitivity, droop_pct)),
+        np.atleast_1d(np.asarray(speed_measurement)), np.atleast_1d(np.asarray(method)))
+    (cyl, strk, rpm_, pkw, mf, rk, J, eta, alpha, zeta, period, inj_deg, delay, k_load, wn, ms_max,
+     droop, measurement, method) = (np.ravel(a) for a in args)
+    place = method == "place"
+    kappa = droop / 100.0 * rpm_                     # rpm of set-point per unit rack (full travel)
     model = linearise(rpm_, pkw, mf, rk, J, eta, alpha, k_load)
     firing = firing_interval_s(cyl, strk, model.omega_rad_s)
     overridden = np.isfinite(period)
@@ -212,7 +273,7 @@ def design_points(*, cylinders, stroke, rpm, power_kw, fuel_rate_kg_s, rack, ine
     plant = discretise(model.gain_rpm_per_rack, model.t1_s, model.t2_s, T, tau, mean, delay,
                        hf_gain=model.hf_gain_rpm_s2)
     size = T.size
-    parts, groups = _by_order(plant, _design_stages, zeta)
+    parts, groups = _by_order(plant, _design_stages, zeta, place, wn, kappa, ms_max, key=place)
     ev = parts if groups is None else _merge(parts, groups, size)
     if np.any(too_high):
         ev = replace(ev, controller=replace(ev.controller, status=np.where(
@@ -221,8 +282,9 @@ def design_points(*, cylinders, stroke, rpm, power_kw, fuel_rate_kg_s, rack, ine
     if compare_paper and not np.all(plant.ideal):
         ideal = discretise(model.gain_rpm_per_rack, model.t1_s, model.t2_s, T, hf_gain=model.hf_gain_rpm_s2)
         paper_ctrl = design_controller(ideal, zeta)
-        parts, groups = _by_order(plant, lambda p, *c: evaluate(p, Controller(*c)),
-                                  *(getattr(paper_ctrl, f.name) for f in fields(paper_ctrl)))
+        names = [f.name for f in fields(paper_ctrl) if getattr(paper_ctrl, f.name) is not None]
+        parts, groups = _by_order(plant, lambda p, *c: evaluate(p, Controller(**dict(zip(names, c)))),
+                                  *(getattr(paper_ctrl, name) for name in names))
         paper = parts if groups is None else _merge(parts, groups, size)
     return _read_only(Design(model=model, firing_interval_s=firing, period_overridden=overridden,
                              plant=plant, controller=ev.controller, loop=ev.loop, margins=ev.margins,
@@ -251,8 +313,9 @@ def design(spec: Spec) -> Design:
         pressure_buildup_deg=m.pressure_buildup_deg,
         damping_ratio=d.damping_ratio, period_s=d.period_s,
         injection_delay_deg=m.injection_delay_deg, speed_measurement=g.speed_measurement,
-        computation_delay=g.computation_delay, load_exponent=m.load_exponent, spec=spec,
-        compare_paper=True)
+        computation_delay=g.computation_delay, load_exponent=m.load_exponent, method=d.method,
+        natural_frequency_rad_s=d.natural_frequency_rad_s, max_sensitivity=d.max_sensitivity,
+        droop_pct=g.droop_pct, spec=spec, compare_paper=True)
     status = str(result.status[0])
     if status != "ok":
         raise DesignError(status, f"{spec.engine.name}: no design at damping {d.damping_ratio:g}, "

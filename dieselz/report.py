@@ -37,6 +37,7 @@ def design_report(d, files=()) -> dict:
     m, pl, c, lp, mg, st = d.model, d.plant, d.controller, d.loop, d.margins, d.step
     spec = d.spec
     peak = d.intersample_peak
+    place = c.method is not None and str(np.ravel(c.method)[0]) == "place"
     g = lambda field: np.ravel(field)[i]  # noqa: E731
     row = lambda field: np.asarray(field)[i]  # noqa: E731
     report = {
@@ -93,9 +94,14 @@ def design_report(d, files=()) -> dict:
             "p": _arr(row(c.p)),
             "gain": _num(g(c.gain)),
             "zero": _num(g(c.zero)),
-            "integral_gain": _num(float(row(c.r)[0]) + float(row(c.r)[1])),
+            "integral_gain": _num(float(row(c.r)[0]) + float(row(c.r)[1])) if not place else None,
+            "method": "place" if place else "cancel",
+            "t": _arr(row(c.t)) if c.t is not None else _arr(row(c.r)),
+            "s": _arr(row(c.s)) if c.s is not None else _arr(row(c.p)),
+            "natural_frequency_rad_s": _num(g(c.natural_frequency_rad_s)) if place else None,
+            "droop_rpm_per_rack": _num(g(c.droop_rpm_per_rack)) if place else 0.0,
             "sylvester": {
-                "unknowns": _unknowns(int(g(pl.order))),
+                "unknowns": _unknowns_place(int(g(pl.order))) if place else _unknowns(int(g(pl.order))),
                 "matrix": _arr(row(c.sylvester)),
                 "rhs": _arr(row(c.rhs)),
             },
@@ -152,6 +158,12 @@ def design_report(d, files=()) -> dict:
 
 _LOAD_LAWS = {3.0: "the propeller law (5), the paper's", 1.0: "constant torque",
               0.0: "constant power, a generator on an isochronous bus"}
+
+
+def _unknowns_place(n: int) -> list[str]:
+    """The unknowns of the pole-placement system (design.solve_rst), in its column order:
+    S'(z) = s'_{n-1} z^{n-1} + .. + s'_0 (S = (z - 1) S') and R(z) = r_n z^n + .. + r_0, ascending."""
+    return [f"s'{k}" for k in range(n)] + [f"r{k}" for k in range(n + 1)]
 
 
 def _unknowns(n: int) -> list[str]:
@@ -221,8 +233,9 @@ def to_markdown(rep: dict) -> str:
     e, m, s, pl, c, cl, mg, st = (rep[k] for k in ("engine", "model", "sampling", "plant", "controller",
                                                    "closed_loop", "margins", "step"))
     co = m["coefficients"]
-    r0, r1 = c["r"]
     n = pl["order"]
+    place = c.get("method") == "place"
+    r0, r1 = (c["r"][0], c["r"][1]) if c["status"] == "ok" else (None, None)
     lines = [
         f"# Governor design: {e.get('name', '?')}",
         "",
@@ -281,6 +294,47 @@ def to_markdown(rep: dict) -> str:
     if c["status"] != "ok":
         lines += [f"**No design**: {REASONS.get(c['status'], c['status'])}.", ""]
         return "\n".join(lines) + "\n"
+    if place:
+        lines += _place_lines(c, e)
+    else:
+        lines += _cancel_lines(c, e, n, r0, r1)
+    return "\n".join(lines + _after_controller(rep, n, r0, r1))
+
+
+def _place_lines(c, e) -> list[str]:
+    """The controller section of a pole-placement (RST) design."""
+    S = c["sylvester"]["matrix"]
+    rhs = c["sylvester"]["rhs"]
+    kappa = c["droop_rpm_per_rack"]
+    lines = [
+        f"- method: pole placement by the Diophantine equation (15)-(17) with integral action; target ζ = "
+        f"{c['damping_ratio_target']:g}, ωn = {c['natural_frequency_rad_s']!r} rad/s",
+        "- governor: P(z) u = T(z) w − R(z) y, u the rack's deviation from the operating point (fraction "
+        "of travel), w the set-point's and y the measured speed's deviations (rpm); coefficients in "
+        "descending powers of z, every digit of a double:",
+        "",
+        f"  - R(z) = {c['r']!r}",
+        f"  - S(z) = {c['s']!r}  (with the integrator z − 1)",
+        f"  - P(z) = S(z) + κ R(z) = {c['p']!r}" + (f", droop κ = {kappa!r} rpm per unit rack" if kappa else
+                                                   "  (no droop: P = S)"),
+        f"  - T(z) = {c['t']!r}  (the set-point path: T = t0 D(z)/D_pair(z), so that a set-point step "
+        "is shaped by the designed pair, not by the controller's zeros)",
+        "",
+        "- closed-loop poles placed: the pair; each stable plant pole kept (the controller cancels it); "
+        "the unstable or integrating plant poles and the remaining ones at exp(−3 ωn T):",
+        f"  {', '.join(_complex(p) for p in c['target_poles'])}",
+        f"- Sylvester system, unknowns [{', '.join(c['sylvester']['unknowns'])}] (ascending powers):",
+        "",
+        "  | S |" + " |" * (len(S) - 1) + " rhs |",
+        "  |" + "---|" * (len(S) + 1),
+    ]
+    lines += ["  | " + " | ".join(f"{v:.6g}" for v in S[k]) + f" | {rhs[k]:.6g} |" for k in range(len(S))]
+    return lines + [""]
+
+
+def _cancel_lines(c, e, n, r0, r1) -> list[str]:
+    """The controller section of the paper's PI (30)-(35)."""
+    lines = []
     S = c["sylvester"]["matrix"]
     rhs = c["sylvester"]["rhs"]
     lines += [
@@ -309,14 +363,25 @@ def to_markdown(rep: dict) -> str:
         "  |" + "---|" * (len(S) + 1),
     ]
     lines += ["  | " + " | ".join(f"{v:.6g}" for v in S[k]) + f" | {rhs[k]:.6g} |" for k in range(len(S))]
+    return lines
+
+
+def _after_controller(rep, n, r0, r1) -> list[str]:
+    """The closed loop, margins, step and comparison sections (any method)."""
+    e, m, s, pl, c, cl, mg, st = (rep[k] for k in ("engine", "model", "sampling", "plant", "controller",
+                                                   "closed_loop", "margins", "step"))
+    lines = []
+    if c.get("method") != "place":
+        lines += [
+            "",
+            (f"  the paper's way (p1 = −1 imposed, z3 unknown) returns r0 = {c['diophantine']['r'][0]:.6g},"
+             f" r1 = {c['diophantine']['r'][1]:.6g} and z3 = {c['diophantine']['z3']:.6g} (the cancelled slow pole)"
+             if c["diophantine"]["z3"] is not None else
+             "  the system is singular to working precision (a plant zero near a plant pole, here the delays' "
+             "poles at z = 0): no Diophantine cross-check; the controller is (30) as designed and its closed "
+             "loop is verified by its eigenvalues"),
+        ]
     lines += [
-        "",
-        (f"  the paper's way (p1 = −1 imposed, z3 unknown) returns r0 = {c['diophantine']['r'][0]:.6g},"
-         f" r1 = {c['diophantine']['r'][1]:.6g} and z3 = {c['diophantine']['z3']:.6g} (the cancelled slow pole)"
-         if c["diophantine"]["z3"] is not None else
-         "  the system is singular to working precision (a plant zero near a plant pole, here the delays' "
-         "poles at z = 0): no Diophantine cross-check; the controller is (30) as designed and its closed "
-         "loop is verified by its eigenvalues"),
         "",
         "## Closed loop (24), (25)",
         "",
@@ -383,7 +448,7 @@ def to_markdown(rep: dict) -> str:
         ]
     if rep["files"]:
         lines += ["## Files", ""] + [f"- `{f}`" for f in rep["files"]] + [""]
-    return "\n".join(lines)
+    return lines
 
 
 def _rise(st: dict, period_s, digits=4) -> str:
@@ -413,8 +478,10 @@ def summary(rep: dict) -> str:
     return "\n".join([
         f"{e['name']}: T = {_f(s['period_s'], 5)} s ({'override' if s['source'] == 'override' else 'firing interval'}),"
         f" zeta = {c['damping_ratio_target']:g}",
-        f"  controller  Gc(z) = {_f(c['gain'], 6)} (z - {_f(c['zero'], 6)})/(z - 1)"
-        f"   [r0 = {_f(c['r'][0], 6)}, r1 = {_f(c['r'][1], 6)}]",
+        (f"  controller  Gc(z) = {_f(c['gain'], 6)} (z - {_f(c['zero'], 6)})/(z - 1)"
+         f"   [r0 = {_f(c['r'][0], 6)}, r1 = {_f(c['r'][1], 6)}]" if c.get("method") != "place" else
+         f"  controller  RST by pole placement, order {len(c['r']) - 1}: wn = {_f(c['natural_frequency_rad_s'], 5)} "
+         f"rad/s" + (f", droop {_f(c['droop_rpm_per_rack'], 4)} rpm per unit rack" if c["droop_rpm_per_rack"] else "")),
         f"  margins     GM = {_f(mg['gain_margin_db'], 4)} dB at {gm_w}   PM = {_f(mg['phase_margin_deg'], 4)} deg at w={_f(mg['phase_margin_w'], 4)}",
         f"  step        overshoot {_f(st['overshoot_pct'], 3)} %   rise {_rise(st, s['period_s'], 3)}   "
         f"settling {_f(st['settling_time_s'], 3)} s",

@@ -22,6 +22,7 @@ __all__ = ["Engine", "Model", "Governor", "DesignTarget", "Spec", "load_spec", "
            "SPEED_MEASUREMENTS", "COMPUTATION_DELAYS"]
 
 SPEED_MEASUREMENTS = ("instant", "mean")
+DESIGN_METHODS = ("cancel", "place")
 COMPUTATION_DELAYS = (0, 1, 2)
 
 MAX_SPEC_BYTES = 1 << 20
@@ -65,6 +66,9 @@ class Governor:
     speed_measurement: str = "instant"
     # Whole firings between a measurement and the injection that uses it (0: the paper).
     computation_delay: int = 0
+    # Speed droop: the set-point falls by this % of engine.rpm from zero to full rack
+    # (0: isochronous). A droop governor needs design.method = "place".
+    droop_pct: float = 0.0
 
     @property
     def is_ideal(self) -> bool:
@@ -73,10 +77,21 @@ class Governor:
 
 @dataclass(frozen=True)
 class DesignTarget:
-    """[design]: damping ratio of the dominant pair and the sampling period (None: firing interval)."""
+    """[design]: damping ratio of the dominant pair and the sampling period (None: firing interval);
+    the method, and for pole placement the pair's natural frequency and the Ms bound."""
 
     damping_ratio: float = 0.7
     period_s: float | None = None
+    # "cancel": the paper's PI, its zero on the slow stable pole; "place": pole assignment by
+    # the Diophantine equation (an RST governor), for any plant, stable or not.
+    method: str = "cancel"
+    # "place": the dominant pair's natural frequency; None: the largest that keeps Ms under
+    # max_sensitivity with every closed-loop pole inside the unit circle.
+    natural_frequency_rad_s: float | None = None
+    # "place": the bound on Ms of the automatic choice. 1.6: inside the range 1.2-2.0 that
+    # Astrom and Hagglund, "Advanced PID Control" (ISA, 2006), sec. 4.5, give for reasonable
+    # robustness (Ms = 1.4 to 2 the usual design targets).
+    max_sensitivity: float = 1.6
 
 
 @dataclass(frozen=True)
@@ -155,10 +170,14 @@ _SCHEMA = {
     "governor": {
         "speed_measurement": ("str", False, ("in", SPEED_MEASUREMENTS)),
         "computation_delay": ("int", False, ("in", COMPUTATION_DELAYS)),
+        "droop_pct": ("float", False, ("half_open", 0.0, 100.0)),
     },
     "design": {
         "damping_ratio": ("float", False, ("open", 0.0, 1.0)),
         "period_s": ("float", False, ("gt", 0.0)),
+        "method": ("str", False, ("in", DESIGN_METHODS)),
+        "natural_frequency_rad_s": ("float", False, ("gt", 0.0)),
+        "max_sensitivity": ("float", False, ("gt", 1.0)),
     },
 }
 _REQUIRED_SECTIONS = ("engine",)
@@ -240,6 +259,8 @@ def _check(problems, key, kind, constraint, value):
         return _check_number(problems, key, value, lo=constraint[1], lo_open=True)
     if op == "range":      # (lo, hi]
         return _check_number(problems, key, value, lo=constraint[1], hi=constraint[2], lo_open=True)
+    if op == "half_open":  # [lo, hi)
+        return _check_number(problems, key, value, lo=constraint[1], hi=constraint[2], hi_open=True)
     if op == "closed":     # [lo, hi]
         return _check_number(problems, key, value, lo=constraint[1], hi=constraint[2])
     if op == "open":       # (lo, hi)
@@ -298,6 +319,15 @@ def parse_spec(text: str, source: str | None = None) -> Spec:
         problems.append(f"engine.cylinders: must be <= {_CYLINDERS_MAX} (got {_fmt(eng['cylinders'])})")
     if "rack" in eng and "rack_max" in eng and eng["rack"] > eng["rack_max"]:
         problems.append(f"engine.rack_max: must be >= engine.rack = {eng['rack']} (got {eng['rack_max']})")
+    gov, des = values["governor"], values["design"]
+    if gov.get("droop_pct", 0.0) > 0.0 and des.get("method", "cancel") != "place":
+        problems.append(f"governor.droop_pct: a droop governor is designed by pole placement, with the droop "
+                        f"inside the loop: set design.method = \"place\" (got droop_pct = {_fmt(gov['droop_pct'])}, "
+                        f"method = {_fmt(des.get('method', 'cancel'))})")
+    for key in ("natural_frequency_rad_s", "max_sensitivity"):
+        if key in des and des.get("method", "cancel") != "place":
+            problems.append(f"design.{key}: only for design.method = \"place\" (got method = "
+                            f"{_fmt(des.get('method', 'cancel'))})")
     if problems:
         raise SpecError(problems, source)
     return Spec(engine=Engine(**eng), model=Model(**values["model"]),
