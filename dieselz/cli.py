@@ -201,7 +201,8 @@ def design(spec_file, period, damping, measurement, computation_delay, out, as_j
 
 # Every file `dieselz design` writes: a run replaces the ones it writes and removes the others
 # (the PNGs of an earlier run when --no-plots), so DIR never mixes two runs.
-DESIGN_OUTPUTS = ("report.md", "report.json", "step.png", "bode.png", "rootlocus.png", "openloop.png")
+DESIGN_OUTPUTS = ("report.md", "report.json", "step.png", "bode.png", "rootlocus.png", "polezero.png",
+                  "openloop.png")
 
 
 class _staged:

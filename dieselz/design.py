@@ -33,9 +33,9 @@ REASONS = {
                           "(a plant zero cancels, or nearly cancels, a plant pole)",
     "degenerate_plant": "the sampled plant is degenerate (non-finite or non-positive b1, b2)",
     "no_stable_pole_to_cancel": "the plant's slow pole is an integrator or unstable (model.load_exponent "
-                                "<= 1, e.g. a generator at constant power): the paper's PI, whose zero "
-                                "cancels the slow pole, has no stable pole to cancel; such plants need a "
-                                "pole-placement design, which dieselz does not have yet",
+                                "<= 1, e.g. a generator at constant power): design.method = \"cancel\", "
+                                "the paper's PI whose zero cancels the slow pole, has no stable pole to "
+                                "cancel; use design.method = \"place\" (pole placement)",
     "no_wn_meets_ms": "no natural frequency of the pair keeps every closed-loop pole inside the unit "
                       "circle with Ms below design.max_sensitivity",
     "plant_order_too_high": "the delays make the sampled plant of order above 40 (an injection delay of "
@@ -78,6 +78,8 @@ class Controller:
     natural_frequency_rad_s: np.ndarray = None   # "place": the pair's wn
     droop_rpm_per_rack: np.ndarray = None        # "place": kappa, the droop in the loop
     method: np.ndarray = None                     # "cancel" or "place" (None: "cancel")
+    wn_limit: np.ndarray = None                   # "place": what set wn: given, max_sensitivity,
+                                                  # stability or sampling_rule
 
     @property
     def ok(self) -> np.ndarray:
@@ -476,7 +478,7 @@ def design_controller(plant: SampledPlant, damping_ratio) -> Controller:
         sylvester=S, rhs=rhs, status=status,
         diophantine_r=np.where(bad[..., None], np.nan, r_dio), diophantine_z3=np.where(bad, np.nan, z3),
         t=r, s=p, natural_frequency_rad_s=np.full(batch, np.nan), droop_rpm_per_rack=np.zeros(batch),
-        method=np.full(batch, "cancel", dtype="<U6"))
+        method=np.full(batch, "cancel", dtype="<U6"), wn_limit=np.full(batch, "", dtype="<U16"))
 
 
 def root_locus(plant: SampledPlant, ctrl: Controller, gains) -> np.ndarray:
@@ -559,9 +561,10 @@ def design_place(plant: SampledPlant, damping_ratio, natural_frequency_rad_s, dr
     u(k) from P(z) u = T(z) w - R(z) y: the feedback R/S with S = (z - 1) S' (integral
     action), deg S = deg R = n; a droop of kappa rpm per unit rack lowers the set-point by
     kappa u, which is part of the designed loop: P = S + kappa R, and
-    (z - 1) A S' + (B + kappa A) R = D, D the 2n poles of ``place_poles``. T = t0 D/D_pair with
-    t0 = D_pair(1)/B(1): the set-point step is X/W = t0 B_x / D_pair, shaped by the designed pair
-    (and the plant's zeros), not by the controller's. P, R, T are scaled so that P is monic.
+    (z - 1) A S' + (B + kappa A) R = D, D the 2n poles of ``place_poles``, split as D = D_c A_o:
+    D_c the pair and the n - 2 fast poles, A_o the n plant-pole slots (the observer). T = t0 A_o
+    with t0 = D_c(1)/B(1): the set-point step is X/W = t0 B_x / D_c, shaped by the designed
+    poles (and the plant's zeros), not by the controller's. P, R, T are scaled so that P is monic.
     """
     a, b = plant.a, plant.b
     n = b.shape[-1]
@@ -582,13 +585,15 @@ def design_place(plant: SampledPlant, damping_ratio, natural_frequency_rad_s, dr
     s = np.concatenate([s_prime, np.zeros(batch + (1,))], axis=-1)
     s[..., 1:] -= s_prime                                       # (z - 1) S'
     p = s + kappa[..., None] * r
-    pair_poly = poly_from_roots(target[..., :2])
-    rest_poly = poly_from_roots(target[..., 2:])
+    # D = D_c A_o: the control poles (the pair and the n - 2 fast ones, degree n) and the
+    # observer poles (the n plant-pole slots, degree n = deg P, so that T/P is proper).
+    control_poly = poly_from_roots(np.concatenate([target[..., :2], target[..., 2 + n:]], axis=-1))
+    observer_poly = poly_from_roots(target[..., 2:2 + n])
     with np.errstate(invalid="ignore", divide="ignore"):
-        t0 = pair_poly.sum(axis=-1) / b.sum(axis=-1)            # D_pair(1)/B(1)
+        t0 = control_poly.sum(axis=-1) / b.sum(axis=-1)         # D_c(1)/B(1)
         lead = p[..., :1]
         p, r, s = p / lead, r / lead, s / lead
-        t = t0[..., None] * rest_poly / lead
+        t = t0[..., None] * observer_poly / lead
     status = np.full(batch, "ok", dtype="<U24")
     status = np.where(singular, "sylvester_singular", status)
     status = np.where(degenerate, "degenerate_plant", status)
@@ -601,4 +606,4 @@ def design_place(plant: SampledPlant, damping_ratio, natural_frequency_rad_s, dr
         diophantine_r=np.where(bad[..., None], nan, r), diophantine_z3=np.full(batch, nan),
         t=np.where(bad[..., None], nan, t), s=np.where(bad[..., None], nan, s),
         natural_frequency_rad_s=np.where(bad, nan, wn), droop_rpm_per_rack=kappa,
-        method=np.full(batch, "place", dtype="<U6"))
+        method=np.full(batch, "place", dtype="<U6"), wn_limit=np.full(batch, "given", dtype="<U16"))

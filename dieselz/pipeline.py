@@ -107,9 +107,15 @@ def _check_loop(injection_delay_deg, speed_measurement, computation_delay):
 
 
 # The automatic natural frequency of "place": the per-sample wn T searched on this many points
-# log-spaced from WN_T_MIN up to the pair's Nyquist angle, then bisected to full precision.
+# log-spaced from WN_T_MIN up to WN_T_MAX, then bisected to full precision. WN_T_MAX = 0.6 is
+# the top of the rule of thumb for the dominant poles of a sampled-data design, wn h about
+# 0.1 to 0.6 (Astrom and Wittenmark, "Computer-Controlled Systems", 3rd ed., sec. 7.4 on the
+# choice of the sampling interval): faster, a governor acts within a firing or two and kicks
+# the rack to its limits on the smallest step (seen up to wn T = 2.8 on self-regulating engines,
+# where Ms alone never binds).
 _WN_GRID = 48
 WN_T_MIN = 1e-3
+WN_T_MAX = 0.6
 _BISECTIONS = 60
 
 
@@ -131,7 +137,7 @@ def automatic_wn(plant: SampledPlant, zeta, kappa, ms_max):
     rows = plant.period_s.shape[0]
     T = plant.period_s
     zeta = np.broadcast_to(zeta, (rows,))
-    top = 0.95 * np.pi / np.sqrt(1.0 - zeta * zeta)
+    top = np.full(rows, WN_T_MAX)
     s = np.linspace(0.0, 1.0, _WN_GRID)
     grid_t = WN_T_MIN * (top[:, None] / WN_T_MIN) ** s                    # (rows, G) of wn T
     rep = np.repeat(np.arange(rows), _WN_GRID)
@@ -151,17 +157,25 @@ def automatic_wn(plant: SampledPlant, zeta, kappa, ms_max):
         hi = np.where(good | at_top, hi, mid)
         if np.all((hi - lo) <= 4 * np.finfo(float).eps * hi):
             break
-    return np.where(found, lo / T, np.nan)
+    # what set it: the sampling rule (the top of the range), or the Ms bound / the stability
+    # limit just above it
+    above_stable = close_loop(plant, design_place(plant, zeta, hi / T, kappa)).stable
+    limit = np.where(at_top, "sampling_rule", np.where(above_stable, "max_sensitivity", "stability"))
+    return np.where(found, lo / T, np.nan), np.where(found, limit, "none")
 
 
 def _design_stages(plant: SampledPlant, zeta, place=None, wn=None, kappa=None, ms_max=None):
     """Design and evaluate on plants of one order (and one method); returns an Evaluation."""
     if place is not None and np.all(place):
         auto = ~np.isfinite(wn)
+        limit = np.full(wn.shape, "given", dtype="<U16")
         if np.any(auto):
-            wn = np.where(auto, automatic_wn(plant, zeta, kappa, ms_max), wn)
+            wn_auto, limit_auto = automatic_wn(plant, zeta, kappa, ms_max)
+            wn = np.where(auto, wn_auto, wn)
+            limit = np.where(auto, limit_auto, limit)
         ctrl = design_place(plant, zeta, wn, kappa)
-        ctrl = replace(ctrl, status=np.where(auto & ~np.isfinite(wn), "no_wn_meets_ms", ctrl.status))
+        ctrl = replace(ctrl, status=np.where(auto & ~np.isfinite(wn), "no_wn_meets_ms", ctrl.status),
+                       wn_limit=limit)
     else:
         ctrl = design_controller(plant, zeta)
     loop = close_loop(plant, ctrl)

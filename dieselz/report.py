@@ -99,6 +99,7 @@ def design_report(d, files=()) -> dict:
             "t": _arr(row(c.t)) if c.t is not None else _arr(row(c.r)),
             "s": _arr(row(c.s)) if c.s is not None else _arr(row(c.p)),
             "natural_frequency_rad_s": _num(g(c.natural_frequency_rad_s)) if place else None,
+            "natural_frequency_set_by": str(g(c.wn_limit)) if place else None,
             "droop_rpm_per_rack": _num(g(c.droop_rpm_per_rack)) if place else 0.0,
             "sylvester": {
                 "unknowns": _unknowns_place(int(g(pl.order))) if place else _unknowns(int(g(pl.order))),
@@ -308,7 +309,11 @@ def _place_lines(c, e) -> list[str]:
     kappa = c["droop_rpm_per_rack"]
     lines = [
         f"- method: pole placement by the Diophantine equation (15)-(17) with integral action; target ζ = "
-        f"{c['damping_ratio_target']:g}, ωn = {c['natural_frequency_rad_s']!r} rad/s",
+        f"{c['damping_ratio_target']:g}, ωn = {c['natural_frequency_rad_s']!r} rad/s ("
+        + {"given": "given in the spec", "max_sensitivity": "the largest with Ms ≤ design.max_sensitivity",
+           "stability": "the largest with every closed-loop pole inside the unit circle",
+           "sampling_rule": "the largest with ωn T ≤ 0.6, the sampled-data rule of thumb; Ms and stability "
+                            "allow more"}.get(c["natural_frequency_set_by"], c["natural_frequency_set_by"]) + ")",
         "- governor: P(z) u = T(z) w − R(z) y, u the rack's deviation from the operating point (fraction "
         "of travel), w the set-point's and y the measured speed's deviations (rpm); coefficients in "
         "descending powers of z, every digit of a double:",
@@ -317,8 +322,8 @@ def _place_lines(c, e) -> list[str]:
         f"  - S(z) = {c['s']!r}  (with the integrator z − 1)",
         f"  - P(z) = S(z) + κ R(z) = {c['p']!r}" + (f", droop κ = {kappa!r} rpm per unit rack" if kappa else
                                                    "  (no droop: P = S)"),
-        f"  - T(z) = {c['t']!r}  (the set-point path: T = t0 D(z)/D_pair(z), so that a set-point step "
-        "is shaped by the designed pair, not by the controller's zeros)",
+        f"  - T(z) = {c['t']!r}  (the set-point path T = t0 A_o(z), A_o the observer poles, so that a "
+        "set-point step is t0 B/D_c: shaped by the designed control poles, not by the controller's zeros)",
         "",
         "- closed-loop poles placed: the pair; each stable plant pole kept (the controller cancels it); "
         "the unstable or integrating plant poles and the remaining ones at exp(−3 ωn T):",

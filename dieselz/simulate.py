@@ -45,7 +45,7 @@ from .errors import DieselzError, RequirementFailed, SpecError
 
 __all__ = [
     "ANTI_WINDUP", "EngineConstants", "engine_constants", "engine_derivatives",
-    "linear_matrices", "PIGovernor", "Trajectory", "ResponseMetrics", "EnergyBalance", "Simulation",
+    "linear_matrices", "PIGovernor", "RSTGovernor", "governor_for", "Trajectory", "ResponseMetrics", "EnergyBalance", "Simulation",
     "simulate", "linear_prediction", "response_metrics", "METRICS",
     "METRIC_DOCS", "parse_requirement", "check_requirements", "SimulationError",
     "CSV_COLUMNS", "write_csv", "simulation_report", "simulation_summary",
@@ -54,6 +54,9 @@ __all__ = [
 ANTI_WINDUP = ("conditional integration: the PI (34) in position form u(k) = r0 e(k) + I(k), "
                "I(k) = I(k-1) + (r0 + r1) e(k-1), rack = clip(rack0 + u(k)); the integrator "
                "holds while the rack is at a limit and the error would drive it further in")
+
+ANTI_WINDUP_RST = ("limited past outputs: the RST recursion P u = T w - R y runs on the racks the pump "
+                   "really got (the limited ones), so its states never wind up")
 
 RECOVERY_BAND = 0.01          # +-1 % of the set-point, the class-rule recovery band
 POINTS_PER_FIRING = 16        # output points per firing interval (uniform in crank angle)
@@ -236,7 +239,7 @@ class Simulation:
     load_step_time_s: float
     duration_s: float
     setpoint_rpm: float
-    controller_r: tuple                # (r0, r1) of (34), rack per rpm
+    controller_r: tuple                # R(z): (r0, r1) of the PI (34), or the RST's, rack per rpm
     design_period_s: float             # the period the governor was designed at
     firing_interval_s: float           # at the operating point
     nonlinear: Trajectory
@@ -259,6 +262,7 @@ class Simulation:
     energy: EnergyBalance
     rtol: float
     wall_time_s: float
+    anti_windup: str = ANTI_WINDUP
 
     @property
     def disturbance_time_s(self) -> float:
@@ -319,6 +323,11 @@ class PIGovernor:
         self.u_lo, self.u_hi = float(u_lo), float(u_hi)
         self.integral = self.u = self.e = 0.0              # in equilibrium before the first sample
 
+    def step(self, w_k: float, y_k: float, e_k: float) -> float:
+        """One sample: the set-point and measurement deviations (unused: the PI sees e only)
+        and the error e = n_set - n, computed once by the caller."""
+        return self.update(e_k)
+
     def update(self, e_k: float) -> float:
         step = self.ki * self.e
         if not ((self.u >= self.u_hi and step > 0.0) or (self.u <= self.u_lo and step < 0.0)):
@@ -326,6 +335,52 @@ class PIGovernor:
         self.u = min(max(self.r0 * e_k + self.integral, self.u_lo), self.u_hi)
         self.e = e_k
         return self.u
+
+
+class RSTGovernor:
+    """A governor P(z) u = T(z) w - R(z) y of any order (``design.design_place``), run once per
+    sample: ``step(w, y, e)`` returns the rack deviation u(k) for the set-point and measured
+    speed deviations w(k), y(k) in rpm (descending coefficients, P monic, equal lengths):
+
+        u(k) = sum_i t_i w(k-i) - sum_i r_i y(k-i) - sum_{i>=1} p_i u(k-i).
+
+    The droop, if any, is inside P = S + kappa R. Anti-windup: the past outputs in the
+    recursion are the limited ones (the controller's states follow the rack the pump really
+    got: Astrom and Wittenmark, "Computer-Controlled Systems", 3rd ed., sec. 9.4, with the
+    observer poles at the origin). With no limits (the defaults) it is the linear governor.
+    """
+
+    def __init__(self, r, p, t, u_lo=-math.inf, u_hi=math.inf):
+        self.r, self.p, self.t = (np.asarray(v, dtype=float) for v in (r, p, t))
+        self.u_lo, self.u_hi = float(u_lo), float(u_hi)
+        m = self.p.size - 1
+        self.w_past, self.y_past, self.u_past = np.zeros(m), np.zeros(m), np.zeros(m)   # k-1 .. k-m
+
+    def step(self, w_k: float, y_k: float, e_k: float = 0.0) -> float:
+        t, r, p = self.t, self.r, self.p
+        u = (t[0] * w_k - r[0] * y_k + t[1:] @ self.w_past - r[1:] @ self.y_past
+             - p[1:] @ self.u_past) / p[0]
+        u = min(max(u, self.u_lo), self.u_hi)
+        if self.u_past.size:
+            self.w_past = np.concatenate([[w_k], self.w_past[:-1]])
+            self.y_past = np.concatenate([[y_k], self.y_past[:-1]])
+            self.u_past = np.concatenate([[u], self.u_past[:-1]])
+        return u
+
+
+def governor_for(controller, u_lo=-math.inf, u_hi=math.inf):
+    """The runtime governor of a designed controller (batch of one): the PI (34) with
+    conditional integration for the paper's method, the RST recursion for pole placement."""
+    method = "cancel" if controller.method is None else str(np.ravel(controller.method)[0])
+    r = np.asarray(controller.r).reshape(-1, np.shape(controller.r)[-1])[0]
+    if method == "place":
+        p = np.asarray(controller.p).reshape(-1, np.shape(controller.p)[-1])[0]
+        t = np.asarray(controller.t).reshape(-1, np.shape(controller.t)[-1])[0]
+        return RSTGovernor(r, p, t, u_lo, u_hi)
+    p = np.ravel(controller.p)
+    if p.size != 2 or abs(p[1] + 1.0) > 1e-9:      # (21): P(z) = z - 1, up to the solve's rounding
+        raise SimulationError(f"the governor is not the paper's PI (P(z) = {p.tolist()})")
+    return PIGovernor(r[0], r[1], u_lo, u_hi)
 
 
 def _time_event(t_event):
@@ -336,7 +391,7 @@ def _time_event(t_event):
     return event
 
 
-def _run_nonlinear(c: EngineConstants, r0, r1, setpoint_rpm, load_step, t_load, t_end, rtol, points):
+def _run_nonlinear(c: EngineConstants, governor, setpoint_rpm, load_step, t_load, t_end, rtol, points):
     """Crank-synchronous governor on (1)-(5); returns (Trajectory, final state, injected fuel).
 
     At firing k the governor reads the speed (the instant one, or the crank angle of the last
@@ -351,7 +406,6 @@ def _run_nonlinear(c: EngineConstants, r0, r1, setpoint_rpm, load_step, t_load, 
     horizon = max(t_end, 1.0)
     atol = rtol * np.array([horizon, c.omega0_rad_s, c.power0_w, c.power0_w * horizon,
                             c.power0_w * horizon, c.fuel_rate0_kg_s * horizon])
-    governor = PIGovernor(r0, r1, c.rack_min - c.rack0, c.rack_max - c.rack0)
     k1 = c.propeller_k1_w_s3
     k1_after = k1 * (1.0 + load_step)
     load_pending = load_step != 0.0
@@ -427,7 +481,7 @@ def _run_nonlinear(c: EngineConstants, r0, r1, setpoint_rpm, load_step, t_load, 
         else:
             n_k = y[1] * RPM_PER_RAD_S
         t_previous = y[0]
-        rack = c.rack0 + governor.update(setpoint_rpm - n_k)
+        rack = c.rack0 + governor.step(setpoint_rpm - c.rpm0, n_k - c.rpm0, setpoint_rpm - n_k)
         computed.append(rack)
         if len(computed) > lag + 3:
             del computed[0]
@@ -503,7 +557,7 @@ def _flow_integral(a, b, lam_fast, lam_slow, x0, v, h):
             + col(h * h * exp_phi2(fb)) * bv + col(h ** 3 * exp_dd3(fa, fb)) * abv)
 
 
-def linear_prediction(model: LinearModel, r0, r1, period_s, rack0, setpoint_step_rpm,
+def linear_prediction(model: LinearModel, governor, period_s, rack0, setpoint_step_rpm,
                       load_power_step_pu, load_step_time_s, t_query, delay_s=0.0, mean=False,
                       computation_delay=0):
     """The linear sampled closed loop of ``dieselz design`` for the same run, exactly.
@@ -543,12 +597,11 @@ def linear_prediction(model: LinearModel, r0, r1, period_s, rack0, setpoint_step
     x = np.zeros(2)
     integral = 0.0                                   # int of the speed deviation over the last period
     computed = [0.0] * (lag + 2)
-    governor = PIGovernor(r0, r1)                               # (34), no limits
     for k in range(n_samples):
         t_k = k * T
         n_k = x[0] * RPM_PER_RAD_S
         y_k = integral / T * RPM_PER_RAD_S if mean else n_k
-        u_k = governor.update(setpoint_step_rpm - y_k)
+        u_k = governor.step(setpoint_step_rpm, y_k, setpoint_step_rpm - y_k)
         computed.append(u_k)
         del computed[0]
         s_t.append(t_k)
@@ -631,20 +684,17 @@ def simulate(spec, result=None, *, setpoint_step_rpm=0.0, load_step=0.0, load_st
         result = design(spec)
     c = engine_constants(spec)
     _check_inputs(c, setpoint_step_rpm, load_step, load_step_time_s, duration_s, rtol)
-    p = np.ravel(result.controller.p)
-    if p.size != 2 or abs(p[1] + 1.0) > 1e-9:      # (21): P(z) = z - 1, up to the solve's rounding
-        raise SimulationError(f"the governor is not a PI (P(z) = {p.tolist()}); simulate runs the "
-                              "PI of (34) only")
-    r0, r1 = (float(v) for v in np.ravel(result.controller.r)[:2])
+    governor = governor_for(result.controller, c.rack_min - c.rack0, c.rack_max - c.rack0)
+    r_coeffs = tuple(float(v) for v in np.ravel(result.controller.r))
     setpoint = c.rpm0 + float(setpoint_step_rpm)
     load_step = float(load_step)
-    traj, y_end, injected = _run_nonlinear(c, r0, r1, setpoint, load_step, float(load_step_time_s),
+    traj, y_end, injected = _run_nonlinear(c, governor, setpoint, load_step, float(load_step_time_s),
                                            float(duration_s), float(rtol), int(points_per_firing))
     period = float(np.ravel(result.period_s)[0])
     # The load step in the linear model: dP_d = dK1 omega0^3 = load_step eta_tr P_e0 (K1 from (4)).
     load_pu = load_step * c.transmission_efficiency
     lin_n, lin_rack, s_t, s_n, s_rack = linear_prediction(
-        result.model, r0, r1, period, c.rack0, float(setpoint_step_rpm), load_pu,
+        result.model, governor_for(result.controller), period, c.rack0, float(setpoint_step_rpm), load_pu,
         float(load_step_time_s), traj.time_s, delay_s=c.injection_delay_rad / c.omega0_rad_s,
         mean=c.mean_measurement, computation_delay=c.computation_delay)
     lin_n = lin_n + c.rpm0
@@ -674,7 +724,7 @@ def simulate(spec, result=None, *, setpoint_step_rpm=0.0, load_step=0.0, load_st
     return Simulation(
         engine_name=spec.engine.name, constants=c, setpoint_step_rpm=float(setpoint_step_rpm),
         load_step=load_step, load_step_time_s=float(load_step_time_s), duration_s=float(duration_s),
-        setpoint_rpm=setpoint, controller_r=(r0, r1), design_period_s=period,
+        setpoint_rpm=setpoint, controller_r=r_coeffs, design_period_s=period,
         firing_interval_s=float(np.ravel(result.firing_interval_s)[0]), nonlinear=traj,
         linear_speed_rpm=lin_n, linear_rack=lin_rack, linear_sample_time_s=s_t,
         linear_sample_speed_rpm=s_n, linear_sample_rack=s_rack,
@@ -687,7 +737,8 @@ def simulate(spec, result=None, *, setpoint_step_rpm=0.0, load_step=0.0, load_st
         max_linear_difference_basis=basis,
         rack_low_reached=float(fr.min()), rack_high_reached=float(fr.max()),
         time_at_rack_limit_s=float(np.sum(spans[at_limit])),
-        energy=energy, rtol=float(rtol), wall_time_s=time.perf_counter() - start)
+        energy=energy, rtol=float(rtol), wall_time_s=time.perf_counter() - start,
+        anti_windup=ANTI_WINDUP if isinstance(governor, PIGovernor) else ANTI_WINDUP_RST)
 
 
 # --require gates: "<metric> <op> <number>", parsed by the sweep's parser (one grammar).
@@ -784,8 +835,8 @@ def simulation_report(sim: Simulation, files=()) -> dict:
             "rack_limits": [c.rack_min, c.rack_max],
         },
         "governor": {
-            "r": list(sim.controller_r), "p": [1.0, -1.0], "design_period_s": sim.design_period_s,
-            "firing_interval_s": sim.firing_interval_s, "anti_windup": ANTI_WINDUP,
+            "r": list(sim.controller_r), "design_period_s": sim.design_period_s,
+            "firing_interval_s": sim.firing_interval_s, "anti_windup": sim.anti_windup,
         },
         "metrics": {name: _num(values[name]) for name in METRICS} | {
             "recovered": math.isfinite(sim.metrics.recovery_time_s),
@@ -839,8 +890,8 @@ def simulation_summary(sim: Simulation) -> str:
     width = max(len(r[0]) for r in rows) + 2
     lines = [
         f"{sim.engine_name}: {what}, {sim.duration_s:g} s, {sim.nonlinear.firing_time_s.size} firings",
-        f"  governor: PI r0 = {sim.controller_r[0]:.5g}, r1 = {sim.controller_r[1]:.5g} rack/rpm, designed "
-        f"at T = {sim.design_period_s:.4g} s; anti-windup: conditional integration",
+        f"  governor: R = [{', '.join(f'{v:.5g}' for v in sim.controller_r)}] rack/rpm, designed "
+        f"at T = {sim.design_period_s:.4g} s; anti-windup: {sim.anti_windup.split(':')[0]}",
         f"  {'':{width}}{'nonlinear':<24}linear",
     ]
     lines += [f"  {a:{width}}{b:<24}{cc}" for a, b, cc in rows]

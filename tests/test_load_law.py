@@ -168,6 +168,7 @@ def test_cancel_is_refused_without_a_stable_slow_pole(k, tmp_path):
     spec_file.write_text(SPEC.read_text().replace("[model]", f"[model]\nload_exponent = {k}"))
     res = CliRunner().invoke(main, ["design", str(spec_file), "--no-plots", "--out", str(tmp_path / "o")])
     assert res.exit_code == 2 and "model.load_exponent" in res.stderr and "Traceback" not in res.output
+    assert "design.method" in res.stderr and '"place"' in res.stderr
     res = CliRunner().invoke(main, ["sweep", str(spec_file), "--period", "0.1,0.2", "--format", "csv"])
     assert res.exit_code == 0 and res.stdout.count("no_stable_pole_to_cancel") == 2
     res = CliRunner().invoke(main, ["sweep", str(spec_file), "--load", "0.5,1"])

@@ -28,7 +28,7 @@ from ..engine import continuous_step
 from ..frequency import open_loop, open_loop_at_w, w_to_rad_s
 from ._common import figure, save, style
 
-__all__ = ["plot_step", "plot_bode", "plot_rootlocus", "plot_openloop", "write_design_plots"]
+__all__ = ["plot_step", "plot_bode", "plot_rootlocus", "plot_polezero", "plot_openloop", "write_design_plots"]
 
 BAND = 0.02                      # the +-2 % settling band of StepMetrics and the open-loop metrics
 
@@ -484,6 +484,78 @@ def plot_rootlocus(d, path) -> Path:
         return save(fig, path)
 
 
+def plot_polezero(d, path) -> Path:
+    """Pole-zero map of a pole-placement (RST) design on the z-plane: the plant's poles and
+    zeros (an unstable or integrating pole marked), the controller's zeros, the closed-loop
+    poles, Jury's constant-damping contours and the design's constant-wn contour."""
+    _single(d)
+    c = d.controller
+    n = int(_first(d.plant.order))
+    T = _first(d.period_s)
+    zeta = _first(c.damping_ratio)
+    wn = _first(c.natural_frequency_rad_s)
+    plant_poles = np.ravel(d.plant.poles)[:n].astype(complex)
+    plant_zeros = np.ravel(d.plant.zeros)
+    plant_zeros = plant_zeros[np.isfinite(plant_zeros)]
+    r = np.trim_zeros(np.ravel(c.r), "f")
+    ctrl_zeros = np.roots(r) if r.size > 1 else np.array([])
+    cl = np.ravel(d.loop.poles)
+    outside = np.abs(plant_poles) >= 1.0 - 1e-12
+    with style():
+        fig = figure(12.0, 7.4)
+        ax, zoom = fig.subplots(1, 2)
+        for a in (ax, zoom):
+            _draw_z_plane(a, zeta, labels=a is ax)
+            wn_c = _frequency_contour(wn * T)
+            a.plot(wn_c.real, wn_c.imag, color="tab:orange", lw=1.4,
+                   label=f"the design's ωn = {wn:.4g} rad/s (ωn T = {wn * T:.3g})" if a is ax else None)
+            a.plot(wn_c.real, -wn_c.imag, color="tab:orange", lw=1.4)
+            a.plot(plant_poles[~outside].real, plant_poles[~outside].imag, "x", color="k", ms=9, mew=2,
+                   label="plant poles" if a is ax else None)
+            if np.any(outside):
+                a.plot(plant_poles[outside].real, plant_poles[outside].imag, "x", color=_LIMIT, ms=13, mew=3,
+                       label="plant pole on or outside |z| = 1: " + ", ".join(
+                           f"z = {p.real:.4f}" for p in plant_poles[outside]) if a is ax else None)
+            if plant_zeros.size:
+                a.plot(plant_zeros.real, plant_zeros.imag, "o", color="k", ms=8, mfc="none", mew=1.6,
+                       label="plant zeros" if a is ax else None)
+            if ctrl_zeros.size:
+                a.plot(ctrl_zeros.real, ctrl_zeros.imag, "D", color="tab:brown", ms=8, mfc="none", mew=1.5,
+                       label="controller zeros (roots of R)" if a is ax else None)
+            a.plot(cl.real, cl.imag, "s", color=_LIMIT, ms=6.5, mec="k", zorder=5,
+                   label="closed-loop poles" if a is ax else None)
+            a.set_aspect("equal")
+            a.set_xlabel("Re z")
+            a.set_ylabel("Im z")
+        far = max(1.12, float(np.max(np.abs(np.concatenate([plant_poles, cl])))) + 0.08)
+        ax.set_xlim(-far, far)
+        ax.set_ylim(-far, far)
+        ax.set_title("z-plane")
+        pts = np.concatenate([plant_poles, cl])
+        left = min(float(pts.real.min()), 0.9) - 0.08
+        right = max(float(pts.real.max()), 1.0) + 0.08
+        half = max(0.5 * (right - left), 1.3 * float(np.max(np.abs(cl.imag))), 0.05)
+        cx = 0.5 * (left + right)
+        zoom.set_xlim(cx - half, cx + half)
+        zoom.set_ylim(-half, half)
+        zoom.set_title("around z = 1 (zoom)")
+        fig.suptitle(_title_place(d, "pole-zero map of the pole-placement design"))
+        handles, labels_ = ax.get_legend_handles_labels()
+        fig.legend(handles, labels_, loc="outside lower center", ncol=3, fontsize=9)
+        return save(fig, path)
+
+
+def _title_place(d, what: str) -> str:
+    name = d.spec.engine.name if d.spec is not None else "engine"
+    T = _first(d.period_s)
+    c = d.controller
+    k = _first(d.model.load_exponent) if d.model.load_exponent is not None else 3.0
+    droop = _first(c.droop_rpm_per_rack)
+    return (f"{name}: {what}\nT = {T:.4g} s, load law P ~ ω^{k:g}, target ζ = {_first(c.damping_ratio):.3g}, "
+            f"ωn = {_first(c.natural_frequency_rad_s):.4g} rad/s" + (f", droop {droop:.3g} rpm per unit rack"
+                                                                   if droop else ""))
+
+
 # ---------------------------------------------------------------------------------------
 # Fig. 4: open-loop step
 
@@ -561,9 +633,10 @@ def write_design_plots(d, out_dir) -> list[Path]:
     _single(d)
     out = Path(out_dir)
     os.makedirs(out, exist_ok=True)
+    place = d.controller.method is not None and str(np.ravel(d.controller.method)[0]) == "place"
     return [
         plot_step(d, out / "step.png"),
         plot_bode(d, out / "bode.png"),
-        plot_rootlocus(d, out / "rootlocus.png"),
+        plot_polezero(d, out / "polezero.png") if place else plot_rootlocus(d, out / "rootlocus.png"),
         plot_openloop(d, out / "openloop.png"),
     ]

@@ -1,0 +1,263 @@
+"""Pole placement (design.method = "place"): an RST governor from the Diophantine equation,
+for plants the paper's PI cannot take (issue "Generator sets and pole placement").
+
+References built here: the plant discretised independently (scipy's expm of Gp(s) from the
+model's poles and gain, with the delays as shift registers), the closed loop multiplied out
+from the reported polynomials and its roots by numpy, dense frequency grids for Ms, an
+independent filter for the set-point step, and the nonlinear engine against the linear
+prediction.
+"""
+
+import dataclasses
+import itertools
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from numpy.testing import assert_allclose
+from scipy.linalg import expm
+from scipy.signal import lfilter
+
+from dieselz.cli import main
+from dieselz.design import FAST_FACTOR, damping_of, design_place
+from dieselz.errors import SpecError
+from dieselz.pipeline import WN_T_MAX, design
+from dieselz.simulate import simulate
+from dieselz.spec import load_spec, parse_spec
+
+ROOT = Path(__file__).resolve().parents[1]
+ENGINES = sorted((ROOT / "engines").glob("*.toml"))
+SPEC = ROOT / "engines" / "5rta58.toml"
+
+
+def placed(path, k=3.0, droop=0.0, wn=None, ms=None, **governor):
+    """The spec with pole placement. With the mean speed and a firing of delay the unstable
+    generator cannot reach Ms 1.6 (its lowest Ms over wn is 2.6): those cases take ms = 3."""
+    s = load_spec(path)
+    if ms is None:
+        ms = 3.0 if governor.get("computation_delay") else 1.6
+    return dataclasses.replace(
+        s, model=dataclasses.replace(s.model, load_exponent=float(k)),
+        design=dataclasses.replace(s.design, method="place", natural_frequency_rad_s=wn, max_sensitivity=ms),
+        governor=dataclasses.replace(s.governor, droop_pct=float(droop), **governor))
+
+
+def reference_plant(d, mean, delay):
+    """(num, den) of the sampled plant from the model's poles and gain: expm of the
+    continuous system with the integral of the speed, the computation delay a register."""
+    m = d.model
+    l1, l2 = (float(v) for v in np.sort(m.poles_rad_s[0]))
+    g = float(m.hf_gain_rpm_s2[0])
+    T = float(d.period_s[0])
+    big = np.zeros((4, 4))
+    big[:2, :2] = [[0.0, 1.0], [-(l1 * l2), l1 + l2]]
+    big[:2, 3] = [0.0, 1.0]
+    big[2, :2] = [g, 0.0]
+    e = expm(big * T)
+    n = 3 + delay + 1
+    A, B = np.zeros((n, n)), np.zeros(n)
+    A[:3, :3] = e[:3, :3] @ np.diag([1.0, 1.0, 0.0])
+    if delay == 0:
+        B[:3] = e[:3, 3]
+    else:
+        A[:3, 3 + delay - 1] = e[:3, 3]
+    B[3] = 1.0
+    for j in range(1, delay + 1):
+        A[3 + j, 3 + j - 1] = 1.0
+    C = np.zeros(n)
+    if mean:
+        C[2] = 1.0 / T
+    else:
+        C[0] = g
+    den = np.poly(A)
+    return np.poly(A - np.outer(B, C)) - den, den
+
+
+CASES = list(itertools.product((0.0, 1.0, 3.0), (0.0, 4.0), (("instant", 0), ("mean", 1))))
+
+
+@pytest.mark.parametrize("k,droop,loop", CASES)
+def test_closed_loop_from_the_reported_controller(k, droop, loop):
+    """The reported R, P built into P A + R B with an independently discretised plant is the
+    polynomial of the reported closed-loop poles (coefficients to 1e-9: the fast poles are a
+    repeated root by design, and a triple root itself is defined only to ~eps^(1/3) ~ 1e-5, so
+    the eigenvalues are compared at 1e-4); the pair at the target zeta and wn; all inside |z| = 1."""
+    measurement, delay = loop
+    d = design(placed(SPEC, k, droop, speed_measurement=measurement, computation_delay=delay))
+    c = d.controller
+    n = int(d.plant.order[0])
+    num, den = reference_plant(d, measurement == "mean", delay)
+    ref = np.polyadd(np.convolve(c.p[0], den), np.convolve(c.r[0], num))
+    extra = ref.size - (2 * n + 1)             # the reference's non-minimal factor z^extra
+    assert np.all(np.abs(ref[ref.size - extra:]) < 1e-12) if extra else True
+    ref = ref[: ref.size - extra] if extra else ref
+    assert_allclose(ref, np.real(np.poly(c.target_poles[0])), rtol=1e-9, atol=1e-11)
+    want = np.asarray(d.loop.poles[0])
+    for p in np.asarray(c.target_poles[0]):
+        assert np.min(np.abs(want - p)) < 1e-4
+    assert np.all(np.abs(want) < 1.0)
+    T = float(d.period_s[0])
+    wn = float(c.natural_frequency_rad_s[0])
+    pair = want[np.argmin(np.abs(want - np.exp(wn * T * (-0.7 + 1j * np.sqrt(1 - 0.49)))))]
+    assert abs(float(damping_of(pair)) - 0.7) < 1e-9
+    assert abs(abs(np.log(pair)) / T - wn) < 1e-9 * wn
+    # the rule for the other poles: each stable plant pole kept, the rest at exp(-3 wn T)
+    fast = np.exp(-FAST_FACTOR * wn * T)
+    for p in np.asarray(d.plant.poles[0]):
+        target = p if abs(p) < 1.0 else fast
+        assert np.min(np.abs(c.target_poles[0] - target)) < 1e-12
+    assert np.sum(np.abs(c.target_poles[0] - fast) < 1e-12) == (n - 2) + int(np.sum(np.abs(d.plant.poles[0]) >= 1.0))
+
+
+@pytest.mark.parametrize("k,droop,loop", CASES)
+def test_ms_and_the_automatic_wn(k, droop, loop):
+    """Ms against a dense grid; the automatic wn sits on the Ms bound, on the stability limit
+    or on the sampling rule wn T = 0.6, to 1e-6."""
+    measurement, delay = loop
+    d = design(placed(SPEC, k, droop, speed_measurement=measurement, computation_delay=delay))
+    c, T = d.controller, float(d.period_s[0])
+    n = int(d.plant.order[0])
+    z = np.exp(1j * np.linspace(1e-6, np.pi, 400_001))
+    L = (np.polyval(c.r[0], z) * np.polyval(d.plant.b[0, :n], z)
+         / (np.polyval(c.p[0], z) * np.polyval(d.plant.a[0, : n + 1], z)))
+    s = np.abs(1 / (1 + L))
+    ms = float(d.margins.sensitivity_peak[0])
+    assert s.max() <= ms * (1 + 1e-12) and s.max() >= ms * (1 - 1e-6)
+    limit = str(c.wn_limit[0])
+    wn = float(c.natural_frequency_rad_s[0])
+    bound = float(d.spec.design.max_sensitivity)
+    if limit == "max_sensitivity":
+        assert abs(ms - bound) < 1e-6
+        above = design(placed(SPEC, k, droop, wn=wn * (1 + 1e-4), ms=bound, speed_measurement=measurement,
+                              computation_delay=delay))
+        assert float(above.margins.sensitivity_peak[0]) > bound
+    elif limit == "sampling_rule":
+        assert abs(wn * T - WN_T_MAX) < 1e-9 and ms <= bound
+    else:
+        assert limit == "stability"
+    assert limit != "given"
+
+
+@pytest.mark.parametrize("measurement,delay", [("instant", 0), ("mean", 1)])
+def test_the_set_point_step_is_shaped_by_the_designed_poles(measurement, delay):
+    """X/W = t0 B_x / D_c, D_c the pair and the n - 2 fast poles: the closed loop's step equals
+    that filter's (an independent lfilter), so the controller's zeros do not shape it; and the
+    governor is causal (deg T = deg R = deg P)."""
+    from dieselz.closedloop import simulate_step
+    d = design(placed(SPEC, 0.0, speed_measurement=measurement, computation_delay=delay))
+    c = d.controller
+    n = int(d.plant.order[0])
+    assert c.t.shape[-1] == c.r.shape[-1] == c.p.shape[-1] == n + 1
+    T = float(d.period_s[0])
+    wn = float(c.natural_frequency_rad_s[0])
+    s_pair = wn * T * (-0.7 + 1j * np.sqrt(1 - 0.49))
+    fast = np.exp(-FAST_FACTOR * wn * T)
+    d_c = np.real(np.poly([np.exp(s_pair), np.exp(np.conj(s_pair))] + [fast] * (n - 2)))
+    b = d.plant.b_speed[0, :n]
+    t0 = d_c.sum() / d.plant.b[0, :n].sum()
+    want = lfilter(np.concatenate([[0.0], t0 * b]), d_c, np.ones(300))
+    got, _ = simulate_step(d.loop, 300)
+    assert_allclose(got, want, atol=1e-9)
+    assert abs(got[-1] - 1.0) < 1e-9
+
+
+def test_place_with_the_papers_wn_reproduces_the_papers_poles():
+    """On the paper's 5RTA58 with wn from `cancel`, `place` puts the closed-loop poles on the
+    paper's (the pair and the cancelled slow pole), plus the fast plant pole, and its R/S is
+    the paper's PI: R = Kc (z - z_slow)(z - z_fast), S = (z - 1)(z - z_fast)."""
+    paper = design(load_spec(SPEC))
+    T = float(paper.period_s[0])
+    wn = abs(np.log(paper.controller.target_poles[0, 0])) / T
+    d = design(placed(SPEC, 3.0, wn=wn))
+    for p in np.asarray(paper.loop.poles[0]):
+        assert np.min(np.abs(np.asarray(d.loop.poles[0]) - p)) < 1e-10
+    z_fast, z_slow = (float(v) for v in paper.plant.poles[0])
+    kc = float(paper.controller.gain[0])
+    assert_allclose(d.controller.r[0], kc * np.poly([z_slow, z_fast]), rtol=1e-10)
+    assert_allclose(d.controller.p[0], np.poly([1.0, z_fast]), rtol=1e-10, atol=1e-12)
+
+
+def test_droop_lowers_the_speed_by_its_law_on_the_nonlinear_engine():
+    """4 % droop: after a load step the speed settles kappa x (rack change) below the
+    set-point, kappa = 0.04 x rpm per unit rack (the droop's definition)."""
+    s = placed(SPEC, 0.0, 4.0)
+    sim = simulate(s, load_step=0.05, duration_s=30.0)
+    nl = sim.nonlinear
+    drack = float(nl.rack[-1]) - s.engine.rack
+    assert drack > 0.0
+    assert_allclose(float(nl.speed_rpm[-1]) - s.engine.rpm, -0.04 * s.engine.rpm * drack, rtol=1e-4)
+    iso = simulate(placed(SPEC, 0.0, 0.0), load_step=0.05, duration_s=30.0)
+    assert abs(float(iso.nonlinear.speed_rpm[-1]) - s.engine.rpm) < 1e-4
+
+
+@pytest.mark.parametrize("path", ENGINES, ids=lambda p: p.stem)
+def test_small_steps_agree_with_the_linear_prediction(path):
+    """k = 0, 1 and 3, with and without droop: 0.1 % set-point and load steps on the nonlinear
+    engine agree with the linear prediction within 0.25 % (of the step, of the linear dip)."""
+    for k, droop in itertools.product((0.0, 1.0, 3.0), (0.0, 4.0)):
+        s = placed(path, k, droop)
+        d = design(s)
+        a = simulate(s, d, setpoint_step_rpm=1e-3 * s.engine.rpm, duration_s=3.0)
+        b = simulate(s, d, load_step=1e-3, duration_s=4.0)
+        assert a.max_linear_difference_pct < 0.25, (k, droop)
+        assert b.max_linear_difference_pct < 0.25, (k, droop)
+
+
+def test_no_wn_meets_the_bound_is_refused():
+    """The unstable generator with the mean speed and a firing of delay: Ms >= 2.6 at every
+    wn, so the default 1.6 is refused with its reason (exit 2 from the CLI)."""
+    from dieselz.errors import DesignError
+    with pytest.raises(DesignError) as info:
+        design(placed(SPEC, 0.0, ms=1.6, speed_measurement="mean", computation_delay=1))
+    assert info.value.reason == "no_wn_meets_ms"
+
+
+def test_singular_sylvester_is_refused():
+    """A plant zero on a plant pole (a common factor of A and B): the point is refused."""
+    d = design(placed(SPEC, 0.0))
+    plant = d.plant
+    a = np.asarray(plant.a)
+    b = np.array([[1.0, -float(plant.poles[0, 0])]])               # B's zero on A's fast pole
+    bad = dataclasses.replace(plant, b=b, b_speed=b)
+    c = design_place(bad, 0.7, 2.0)
+    assert str(c.status[0]) == "sylvester_singular"
+    assert np.all(np.isnan(c.r))
+    assert a.shape == (1, 3)
+
+
+@pytest.mark.parametrize("extra,problem", [
+    ('[governor]\ndroop_pct = 4.0', "governor.droop_pct: a droop governor is designed by pole placement"),
+    ('[governor]\ndroop_pct = 100.0', "governor.droop_pct: must be < 100"),
+    ('method = "lqr"', "design.method: must be one of"),
+    ('natural_frequency_rad_s = 3.0', "design.natural_frequency_rad_s: only for"),
+    ('method = "place"\nmax_sensitivity = 1.0', "design.max_sensitivity: must be > 1"),
+])
+def test_spec_keys_of_the_method(extra, problem):
+    text = SPEC.read_text()
+    if extra.startswith("["):
+        text += "\n" + extra + "\n"
+    else:
+        text = text.replace("[design]", "[design]\n" + extra) if "[design]" in text else text + "\n[design]\n" + extra + "\n"
+    with pytest.raises(SpecError) as info:
+        parse_spec(text)
+    assert any(p.startswith(problem) for p in info.value.problems), info.value.problems
+
+
+def test_cli_design_of_a_generator(tmp_path):
+    spec = tmp_path / "gen.toml"
+    text = SPEC.read_text().replace("[model]", "[model]\nload_exponent = 0.0")
+    text = text.replace("[design]", '[design]\nmethod = "place"') if "[design]" in text else \
+        text + '\n[design]\nmethod = "place"\n'
+    spec.write_text(text)
+    res = CliRunner().invoke(main, ["design", str(spec), "--json", "--out", str(tmp_path / "out")])
+    assert res.exit_code == 0, res.output
+    rep = json.loads(res.stdout)
+    c = rep["controller"]
+    assert c["method"] == "place" and len(c["r"]) == len(c["p"]) == len(c["t"]) == 3
+    assert c["natural_frequency_set_by"] in ("max_sensitivity", "stability", "sampling_rule")
+    assert rep["closed_loop"]["stable"] and abs(rep["closed_loop"]["damping_ratio"] - 0.7) < 1e-9
+    assert (tmp_path / "out" / "polezero.png").exists() and not (tmp_path / "out" / "rootlocus.png").exists()
+    md = (tmp_path / "out" / "report.md").read_text()
+    assert "pole placement" in md and "Sylvester system" in md
