@@ -442,10 +442,12 @@ def _run_nonlinear(c: EngineConstants, governor, setpoint_rpm, load_step, t_load
             if sol.status < 0:
                 raise SimulationError(f"the ODE solver failed at t = {y[0]:.6g} s: {sol.message}")
             if sol.status == 0:                        # reached theta1
-                if sol.t.size > 1:
-                    row(sol.t[:-1], sol.y[:, :-1], rack, k1, False)
+                t_out = np.asarray(sol.t)                # (solve_ivp can hand back a list)
+                if t_out.size > 1:
+                    row(t_out[:-1], sol.y[:, :-1], rack, k1, False)
                 injected += c.pump_kg_rad * rack * (theta1 - start)
-                y = sol.y[:, -1]
+                if t_out.size:
+                    y = sol.y[:, -1]
                 return True
             if np.size(sol.t):                          # (a list, when it is empty)
                 row(sol.t, sol.y, rack, k1, False)

@@ -321,12 +321,12 @@ def parse_spec(text: str, source: str | None = None) -> Spec:
         problems.append(f"engine.rack_max: must be >= engine.rack = {eng['rack']} (got {eng['rack_max']})")
     gov, des = values["governor"], values["design"]
     if gov.get("droop_pct", 0.0) > 0.0 and des.get("method", "cancel") != "place":
-        problems.append(f"governor.droop_pct: a droop governor is designed by pole placement, with the droop "
-                        f"inside the loop: set design.method = \"place\" (got droop_pct = {_fmt(gov['droop_pct'])}, "
-                        f"method = {_fmt(des.get('method', 'cancel'))})")
+        problems.append(f"governor.droop_pct: must be 0 unless design.method = \"place\": a droop governor is "
+                        f"designed by pole placement, the droop inside the loop (got droop_pct = "
+                        f"{_fmt(gov['droop_pct'])}, method = {_fmt(des.get('method', 'cancel'))})")
     for key in ("natural_frequency_rad_s", "max_sensitivity"):
         if key in des and des.get("method", "cancel") != "place":
-            problems.append(f"design.{key}: only for design.method = \"place\" (got method = "
+            problems.append(f"design.{key}: must be absent unless design.method = \"place\" (got method = "
                             f"{_fmt(des.get('method', 'cancel'))})")
     if problems:
         raise SpecError(problems, source)

@@ -27,6 +27,7 @@ from dieselz.spec import load_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 ENGINES = sorted((ROOT / "engines").glob("*.toml"))
+MAIN_ENGINES = [p for p in ENGINES if load_spec(p).design.method == "cancel"]
 SPEC = ROOT / "engines" / "5rta58.toml"
 RPM = 30.0 / np.pi
 
@@ -175,7 +176,7 @@ def test_cancel_is_refused_without_a_stable_slow_pole(k, tmp_path):
     assert res.exit_code == 2 and "--load" in res.stderr and "load_exponent" in res.stderr
 
 
-@pytest.mark.parametrize("path", ENGINES, ids=lambda p: p.stem)
+@pytest.mark.parametrize("path", MAIN_ENGINES, ids=lambda p: p.stem)
 @pytest.mark.parametrize("k", [1.5, 2.0])
 def test_small_steps_agree_with_the_linear_prediction_for_another_load_law(path, k):
     """Where the slow pole is stable (k > 1) the paper's PI is designed on the new plant; on

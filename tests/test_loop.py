@@ -31,6 +31,8 @@ from dieselz.spec import load_spec, parse_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 ENGINES = sorted((ROOT / "engines").glob("*.toml"))
+# the specs designed by the paper's method (the generator sets are placed: tests/test_place.py)
+MAIN_ENGINES = [p for p in ENGINES if load_spec(p).design.method == "cancel"]
 SPEC = ROOT / "engines" / "5rta58.toml"
 OPTIONS = list(itertools.product(("instant", "mean"), (0, 1, 2), (0.0, 30.0)))
 
@@ -154,7 +156,7 @@ def dominant(poles, z_slow):
     return rest[np.argmax(np.abs(rest))]
 
 
-@pytest.mark.parametrize("path", ENGINES, ids=lambda p: p.stem)
+@pytest.mark.parametrize("path", MAIN_ENGINES, ids=lambda p: p.stem)
 @pytest.mark.parametrize("measurement,delay,injection_deg", OPTIONS)
 def test_dominant_pair_at_the_target_damping_and_first_reached(path, measurement, delay, injection_deg):
     """The closed loop at Kc (eigenvalues of the reported polynomials, by numpy) has its
@@ -298,7 +300,7 @@ def test_batch_of_mixed_orders_equals_each_point_alone():
 # --- the nonlinear engine follows the options ---------------------------------------------
 
 
-@pytest.mark.parametrize("path", ENGINES, ids=lambda p: p.stem)
+@pytest.mark.parametrize("path", MAIN_ENGINES, ids=lambda p: p.stem)
 def test_small_step_agrees_with_the_linear_prediction_for_every_option(path):
     """A set-point step of 0.1 % of the speed on the nonlinear engine, for every combination
     of the options: within 0.25 % of the step of the linear prediction, which at the samples

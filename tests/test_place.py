@@ -196,10 +196,18 @@ def test_droop_lowers_the_speed_by_its_law_on_the_nonlinear_engine():
 def test_small_steps_agree_with_the_linear_prediction(path):
     """k = 0, 1 and 3, with and without droop: 0.1 % set-point and load steps on the nonlinear
     engine agree with the linear prediction within 0.25 % (of the step, of the linear dip)."""
+    from dieselz.closedloop import simulate_step
     for k, droop in itertools.product((0.0, 1.0, 3.0), (0.0, 4.0)):
         s = placed(path, k, droop)
         d = design(s)
-        a = simulate(s, d, setpoint_step_rpm=1e-3 * s.engine.rpm, duration_s=3.0)
+        # small enough to stay clear of the rack limits: 0.1 % of the speed, or less where the
+        # linear design's rack response to it would use more than half the headroom (a fast
+        # placed governor on a self-regulating engine run near full rack)
+        u_per_rpm = float(np.max(np.abs(simulate_step(d.loop, 400)[1])))
+        headroom = min(s.engine.rack_max - s.engine.rack, s.engine.rack)
+        step = min(1e-3 * s.engine.rpm, 0.5 * headroom / u_per_rpm)
+        a = simulate(s, d, setpoint_step_rpm=step, duration_s=3.0)
+        assert a.time_at_rack_limit_s == 0.0
         b = simulate(s, d, load_step=1e-3, duration_s=4.0)
         assert a.max_linear_difference_pct < 0.25, (k, droop)
         assert b.max_linear_difference_pct < 0.25, (k, droop)
@@ -228,10 +236,10 @@ def test_singular_sylvester_is_refused():
 
 
 @pytest.mark.parametrize("extra,problem", [
-    ('[governor]\ndroop_pct = 4.0', "governor.droop_pct: a droop governor is designed by pole placement"),
+    ('[governor]\ndroop_pct = 4.0', "governor.droop_pct: must be 0 unless design.method"),
     ('[governor]\ndroop_pct = 100.0', "governor.droop_pct: must be < 100"),
     ('method = "lqr"', "design.method: must be one of"),
-    ('natural_frequency_rad_s = 3.0', "design.natural_frequency_rad_s: only for"),
+    ('natural_frequency_rad_s = 3.0', "design.natural_frequency_rad_s: must be absent unless"),
     ('method = "place"\nmax_sensitivity = 1.0', "design.max_sensitivity: must be > 1"),
 ])
 def test_spec_keys_of_the_method(extra, problem):

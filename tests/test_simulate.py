@@ -75,8 +75,8 @@ def test_jacobian_of_the_nonlinear_engine_is_the_design_model(path):
         jac[:, i] = (f(x0 + e, c.rack0, k1) - f(x0 - e, c.rack0, k1)) / (2 * h)
     h = 1e-5
     d_rack = (f(x0, c.rack0 + h, k1) - f(x0, c.rack0 - h, k1)) / (2 * h)
-    # dK1 such that dK1 omega0^3 = 1 P_e0: the load-step input of the linear model.
-    dk = 1e-5 * c.power0_w / c.omega0_rad_s**3
+    # dK1 such that dK1 omega0^k = 1 P_e0: the load-step input of the linear model.
+    dk = 1e-5 * c.power0_w / c.omega0_rad_s**c.load_exponent
     d_load = (f(x0, c.rack0, k1 + dk) - f(x0, c.rack0, k1 - dk)) / (2 * 1e-5)
     assert_allclose(jac, a, rtol=1e-7, atol=1e-9 * np.abs(a).max())
     assert_allclose(d_rack, b[:, 0], rtol=1e-7, atol=1e-9)

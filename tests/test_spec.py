@@ -466,6 +466,13 @@ def test_shipped_engine_loads_and_designs(path):
     assert not result.period_overridden[0]
     expected_period_s = math.pi * e.stroke / (e.cylinders * omega)
     assert result.period_s[0] == pytest.approx(expected_period_s, rel=1e-12)
-    assert result.margins.gain_margin_db[0] > 0.0
+    assert bool(result.loop.stable[0])
+    # a self-regulating engine has a gain margin upward; an open-loop unstable generator at
+    # constant power may have its nearest one downward (a gain-reduction margin, < 0 dB): either
+    # way a margin of more than 3 dB, the stability itself checked above
+    if spec.model.load_exponent > 1.0:
+        assert result.margins.gain_margin_db[0] > 3.0
+    else:
+        assert abs(result.margins.gain_margin_db[0]) > 3.0
     assert 0.0 < result.margins.phase_margin_deg[0] < 180.0
     assert math.isfinite(result.step.settling_time_s[0]) and result.step.settling_time_s[0] > 0.0
