@@ -353,6 +353,15 @@ def simulate_command(spec_file, period, damping, setpoint_step, load_step, durat
               help="Target damping ratios, 0 < ZETA < 1.")
 @click.option("--load", metavar="START:STOP:N|LIST", default=None,
               help="Fractions of the spec's operating power, along the propeller law.")
+@click.option("--load-exponent", "load_exponent", metavar="START:STOP:N|LIST", default=None,
+              help="Load laws P = K1 w^k, 0 <= k <= 4 (overrides model.load_exponent).")
+@click.option("--method", metavar="LIST", default=None,
+              help="Design methods, a comma list of cancel, place (overrides design.method).")
+@click.option("--droop", metavar="START:STOP:N|LIST", default=None,
+              help="Speed droop, % (overrides governor.droop_pct; needs the place method).")
+@click.option("--wn", metavar="START:STOP:N|LIST", default=None,
+              help="The pair's natural frequency for pole placement, rad/s (overrides "
+                   "design.natural_frequency_rad_s).")
 @click.option("--measurement", metavar="LIST", default=None,
               help="Speed measurements, a comma list of instant, mean (overrides governor.speed_measurement).")
 @click.option("--computation-delay", "computation_delay", metavar="LIST", default=None,
@@ -372,13 +381,14 @@ def simulate_command(spec_file, period, damping, setpoint_step, load_step, durat
                    "the engine, the swept axes and the main results for the table).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar and no messages on stderr (violations excepted).")
 @debug_option
-def sweep_command(spec_files, period, damping, load, measurement, computation_delay, injection_delay,
-                  fmt, output, requirements, plot, columns, quiet):
+def sweep_command(spec_files, period, damping, load, load_exponent, method, droop, wn, measurement,
+                  computation_delay, injection_delay, fmt, output, requirements, plot, columns, quiet):
     """Design the governor at every point of a grid and print one row per point.
 
-    Axes are --period, --damping, --load and --injection-delay, each START:STOP:N (N values,
-    linear, inclusive) or a comma list, and --measurement and --computation-delay, comma
-    lists; several axes give every combination, plants of different order in one batch. --load L moves the
+    Axes are --period, --damping, --load, --injection-delay, --load-exponent, --droop and
+    --wn, each START:STOP:N (N values, linear, inclusive) or a comma list, and --measurement,
+    --computation-delay and --method, comma lists; several axes give every combination,
+    plants of different order and methods in one batch. --load L moves the
     operating point along the propeller law: power L P0, rpm L^(1/3) rpm0, fuel rate L m_f0,
     rack L^(2/3) rack0, and a rack above 1 makes a row with a reason. The period is each
     point's firing interval unless --period is given (or the spec sets design.period_s).
@@ -387,7 +397,7 @@ def sweep_command(spec_files, period, damping, load, measurement, computation_de
     Columns: engine, [load, rpm, power_kw, fuel_rate_kg_s, rack], [speed_measurement,
     computation_delay, injection_delay_deg] (when swept), damping_ratio, period_s,
     controller_gain, r0, r1, gain_margin_db, gain_margin_w, gain_margin_infinite,
-    gain_margin_at_nyquist, phase_margin_deg, phase_margin_w, sensitivity_peak, plant_order,
+    gain_margin_at_nyquist, phase_margin_deg, phase_margin_w, sensitivity_peak, wn_rad_s, plant_order,
     overshoot_pct, rise_time_s, settling_time_s, closed_loop_stable, status. The table
     format shows the engine, the swept axes, the period and the main results; --columns
     chooses.
@@ -400,6 +410,7 @@ def sweep_command(spec_files, period, damping, load, measurement, computation_de
     from .sweep import run_sweep
 
     run_sweep(spec_files, period=period, damping=damping, load=load, measurement=measurement,
-              computation_delay=computation_delay, injection_delay=injection_delay, fmt=fmt, output=output,
+              computation_delay=computation_delay, injection_delay=injection_delay,
+              load_exponent=load_exponent, method=method, droop=droop, wn=wn, fmt=fmt, output=output,
               requires=requirements, plot=plot, quiet=quiet, columns=columns,
               stdout=sys.stdout, stderr=sys.stderr)

@@ -93,6 +93,10 @@ class Axis:
 # option -> (column, (lower, lower_open), (upper, upper_open)); None: unbounded
 _AXES = {
     "--load": ("load", (0.0, True), None),
+    "--load-exponent": ("load_exponent", (0.0, False), (4.0, False)),
+    "--method": ("method", None, None),
+    "--droop": ("droop_pct", (0.0, False), (100.0, True)),
+    "--wn": ("natural_frequency_rad_s", (0.0, True), None),
     "--measurement": ("speed_measurement", None, None),
     "--computation-delay": ("computation_delay", (0.0, False), (2.0, False)),
     "--injection-delay": ("injection_delay_deg", (0.0, False), (720.0, False)),
@@ -100,7 +104,7 @@ _AXES = {
     "--period": ("period_s", (0.0, True), None),
 }
 AXIS_ORDER = tuple(_AXES)      # the grid's order: load outermost, period fastest
-_TEXT_AXES = {"--measurement": ("instant", "mean")}     # listed values only, from these
+_TEXT_AXES = {"--measurement": ("instant", "mean"), "--method": ("cancel", "place")}  # listed values only
 _INTEGER_AXES = ("--computation-delay",)                 # listed whole numbers only
 
 
@@ -188,6 +192,11 @@ _LOAD_COLUMNS = (
     Column("rack", "number", "fuel rack at this load: L^(2/3) rack0 (fraction of full travel)"),
 )
 _LOOP_COLUMNS = {
+    "load_exponent": Column("load_exponent", "number", "k of the load law P = K1 omega^k"),
+    "method": Column("method", "text", "cancel (the paper's PI) or place (pole placement)"),
+    "droop_pct": Column("droop_pct", "number", "speed droop, % of rpm from zero to full rack"),
+    "natural_frequency_rad_s": Column("natural_frequency_rad_s", "number",
+                                      "the pair's wn given to pole placement, rad/s"),
     "speed_measurement": Column("speed_measurement", "text", "the governor's speed measurement: instant or mean"),
     "computation_delay": Column("computation_delay", "number", "whole firings between a measurement and its injection"),
     "injection_delay_deg": Column("injection_delay_deg", "number", "injection delay, crank angle (deg)"),
@@ -206,6 +215,7 @@ _RESULT_COLUMNS = (
     Column("phase_margin_deg", "number", "phase margin"),
     Column("phase_margin_w", "number", "w-plane frequency of the phase margin"),
     Column("sensitivity_peak", "number", "Ms = max |1/(1 + Gc G)| on the unit circle"),
+    Column("wn_rad_s", "number", "pole placement: the pair's natural frequency used (given or automatic)"),
     Column("plant_order", "number", "order n of the sampled plant B(z)/A(z) of the loop"),
     Column("overshoot_pct", "number", "overshoot of the sampled unit set-point step"),
     Column("rise_time_s", "number", "10 % to 90 % rise time of the step (none where one sample crosses "
@@ -228,10 +238,12 @@ class Sweep:
 
     @classmethod
     def from_options(cls, specs, period=None, damping=None, load=None, measurement=None,
-                     computation_delay=None, injection_delay=None) -> "Sweep":
+                     computation_delay=None, injection_delay=None, load_exponent=None, method=None,
+                     droop=None, wn=None) -> "Sweep":
         """Build from the CLI's axis strings (None: not swept). Raises SpecError."""
         given = {"--load": load, "--measurement": measurement, "--computation-delay": computation_delay,
-                 "--injection-delay": injection_delay, "--damping": damping, "--period": period}
+                 "--injection-delay": injection_delay, "--damping": damping, "--period": period,
+                 "--load-exponent": load_exponent, "--method": method, "--droop": droop, "--wn": wn}
         axes = tuple(parse_axis(opt, given[opt]) for opt in AXIS_ORDER if given[opt] is not None)
         points = math.prod(a.count for a in axes)
         if points > MAX_POINTS:
@@ -297,7 +309,11 @@ def design_chunk(spec: Spec, values: dict, count: int) -> dict[str, np.ndarray]:
         injection_delay_deg=values.get("injection_delay_deg", m.injection_delay_deg),
         speed_measurement=values.get("speed_measurement", g.speed_measurement),
         computation_delay=values.get("computation_delay", g.computation_delay),
-        load_exponent=m.load_exponent)
+        load_exponent=values.get("load_exponent", m.load_exponent),
+        method=values.get("method", d.method),
+        natural_frequency_rad_s=values.get("natural_frequency_rad_s",
+                                           np.nan if d.natural_frequency_rad_s is None else d.natural_frequency_rad_s),
+        max_sensitivity=d.max_sensitivity, droop_pct=values.get("droop_pct", g.droop_pct))
     status = np.broadcast_to(res.status, (count,))
     if load is not None:
         status = np.where(np.asarray(rack) > FULL_RACK, "rack_above_full", status)
@@ -319,6 +335,7 @@ def design_chunk(spec: Spec, values: dict, count: int) -> dict[str, np.ndarray]:
     out["phase_margin_deg"] = designed(mg.phase_margin_deg)
     out["phase_margin_w"] = designed(mg.phase_margin_w)
     out["sensitivity_peak"] = designed(mg.sensitivity_peak)
+    out["wn_rad_s"] = designed(c.natural_frequency_rad_s)
     out["plant_order"] = np.broadcast_to(np.where(res.status == "plant_order_too_high", np.nan,
                                                   res.plant.order.astype(float)), (count,))
     out["overshoot_pct"] = designed(st.overshoot_pct)
@@ -696,7 +713,8 @@ class Progress:
 # ---------------------------------------------------------------------------- the command
 
 def run_sweep(spec_paths, *, period=None, damping=None, load=None, measurement=None,
-              computation_delay=None, injection_delay=None, fmt=None, output=None,
+              computation_delay=None, injection_delay=None, load_exponent=None, method=None,
+              droop=None, wn=None, fmt=None, output=None,
               requires=(), plot=None, quiet=False, columns=None, stdout: TextIO, stderr: TextIO,
               chunk_points: int = CHUNK_POINTS) -> int:
     """The body of ``dieselz sweep``: load, sweep, stream the rows, check, plot.
@@ -711,12 +729,23 @@ def run_sweep(spec_paths, *, period=None, damping=None, load=None, measurement=N
 
     specs = [load_spec(p) for p in spec_paths]
     if load is not None:
+        if load_exponent is not None:
+            raise SpecError(["--load: moves the operating point along the propeller law (5); it cannot be "
+                             "combined with --load-exponent"])
         for s in specs:
             if s.model.load_exponent != 3.0:
                 raise SpecError([f"--load: moves the operating point along the propeller law (5), P ~ rpm^3; "
                                  f"{s.source}: model.load_exponent = {s.model.load_exponent:g}"])
     sweep = Sweep.from_options(specs, period=period, damping=damping, load=load, measurement=measurement,
-                               computation_delay=computation_delay, injection_delay=injection_delay)
+                               computation_delay=computation_delay, injection_delay=injection_delay,
+                               load_exponent=load_exponent, method=method, droop=droop, wn=wn)
+    for s in specs:                 # the spec rules of the method, for the swept values too
+        methods = sweep.axis("method").listed if sweep.axis("method") else (s.design.method,)
+        if "cancel" in methods and (sweep.axis("droop_pct") or s.governor.droop_pct):
+            raise SpecError(["--droop: must be 0 unless the method is \"place\" (droop is designed by "
+                             "pole placement)"])
+        if "cancel" in methods and sweep.axis("natural_frequency_rad_s"):
+            raise SpecError(["--wn: must be absent unless the method is \"place\""])
     requirements = [parse_requirement(r, sweep.columns) for r in requires]
     try:
         terminal = stdout.isatty()

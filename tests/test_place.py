@@ -269,3 +269,28 @@ def test_cli_design_of_a_generator(tmp_path):
     assert (tmp_path / "out" / "polezero.png").exists() and not (tmp_path / "out" / "rootlocus.png").exists()
     md = (tmp_path / "out" / "report.md").read_text()
     assert "pole placement" in md and "Sylvester system" in md
+
+
+def test_sweep_over_the_generator_axes_equals_design():
+    """--load-exponent, --droop and --method rows (mixed methods and plants in one batch)
+    equal `dieselz design` of the spec edited the same way, to 1e-12."""
+    res = CliRunner().invoke(main, ["sweep", str(SPEC), "--load-exponent", "0,3", "--method", "place",
+                                    "--droop", "0,4", "--format", "json"])
+    assert res.exit_code == 0, res.output
+    rows = json.loads(res.stdout)
+    assert len(rows) == 4
+    for row in rows:
+        d = design(placed(SPEC, row["load_exponent"], row["droop_pct"]))
+        assert_allclose(row["r0"], d.controller.r[0, 0], rtol=1e-12)
+        assert_allclose(row["wn_rad_s"], d.controller.natural_frequency_rad_s[0], rtol=1e-12)
+        assert_allclose(row["sensitivity_peak"], d.margins.sensitivity_peak[0], rtol=1e-12)
+        assert_allclose(row["overshoot_pct"], d.step.overshoot_pct[0], rtol=1e-12)
+    mixed = CliRunner().invoke(main, ["sweep", str(SPEC), "--method", "cancel,place", "--format", "json"])
+    cancel, place = json.loads(mixed.stdout)
+    assert cancel["r0"] == float(design(load_spec(SPEC)).controller.r[0, 0])
+    assert place["wn_rad_s"] == float(design(placed(SPEC)).controller.natural_frequency_rad_s[0])
+    for args, word in ((["--droop", "4"], "--droop"), (["--wn", "3"], "--wn"),
+                       (["--method", "lqr"], "--method"), (["--load-exponent", "5"], "--load-exponent"),
+                       (["--load", "0.5", "--load-exponent", "3"], "--load")):
+        bad = CliRunner().invoke(main, ["sweep", str(SPEC), *args])
+        assert bad.exit_code == 2 and word in bad.stderr, (args, bad.output)

@@ -35,6 +35,10 @@ AXIS_LABELS = {
     "damping_ratio": ("target damping ratio ζ", "ζ = {:.3g}"),
     "load": ("load L (fraction of the spec's operating power, propeller law)", "L = {:.3g}"),
     "speed_measurement": ("speed measurement", "{} speed"),
+    "load_exponent": ("load exponent k (P ~ ω^k)", "k = {:g}"),
+    "method": ("design method", "{}"),
+    "droop_pct": ("speed droop (%)", "droop {:g} %"),
+    "natural_frequency_rad_s": ("natural frequency ωn of the pair (rad/s)", "ωn = {:.3g} rad/s"),
     "computation_delay": ("computation delay (firings)", "delay {:g} firing(s)"),
     "injection_delay_deg": ("injection delay (deg crank angle)", "injection {:.3g}°"),
 }
