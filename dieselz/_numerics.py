@@ -46,6 +46,19 @@ _SERIES_TERMS = 24
 _INV_FACT = np.array([1.0 / factorial(k + 2) for k in range(_SERIES_TERMS)])
 
 
+def _homogeneous_series(sa, sb, inv_fact):
+    """sum_k h_k(sa, sb) inv_fact[k], h_k the complete homogeneous polynomial of degree k in
+    (sa, sb): the series of a divided difference of exp with zeros (``inv_fact``: 1/(k+p+1)!)."""
+    h = np.ones_like(sa)
+    bk = np.ones_like(sb)
+    total = inv_fact[0] * h
+    for k in range(1, _SERIES_TERMS):
+        bk = bk * sb
+        h = sa * h + bk
+        total = total + inv_fact[k] * h
+    return total
+
+
 def exp_dd2(a, b):
     """Second divided difference E[0, a, b] of exp, for a <= b <= 0.
 
@@ -55,15 +68,7 @@ def exp_dd2(a, b):
     """
     a, b = np.broadcast_arrays(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
     use_series = np.abs(a) < 1.0
-    sa = np.where(use_series, a, 0.0)
-    sb = np.where(use_series, b, 0.0)
-    h = np.ones_like(sa)
-    bk = np.ones_like(sb)
-    total = _INV_FACT[0] * h
-    for k in range(1, _SERIES_TERMS):
-        bk = bk * sb
-        h = sa * h + bk
-        total = total + _INV_FACT[k] * h
+    total = _homogeneous_series(np.where(use_series, a, 0.0), np.where(use_series, b, 0.0), _INV_FACT)
     safe_a = np.where(use_series, -1.0, a)
     direct = (exp_dd(a, b) - exp_dd1(b)) / safe_a
     return np.where(use_series, total, direct)
@@ -108,15 +113,7 @@ def exp_dd3(a, b):
     swap = np.abs(b) > np.abs(a)
     a, b = np.where(swap, b, a), np.where(swap, a, b)
     use_series = np.abs(a) < 1.0
-    sa = np.where(use_series, a, 0.0)
-    sb = np.where(use_series, b, 0.0)
-    h = np.ones_like(sa)
-    bk = np.ones_like(sb)
-    total = _INV_FACT3[0] * h
-    for k in range(1, _SERIES_TERMS):
-        bk = bk * sb
-        h = sa * h + bk
-        total = total + _INV_FACT3[k] * h
+    total = _homogeneous_series(np.where(use_series, a, 0.0), np.where(use_series, b, 0.0), _INV_FACT3)
     safe_a = np.where(use_series, -1.0, a)
     lo, hi = np.minimum(safe_a, b), np.maximum(safe_a, b)
     direct = (exp_dd2(lo, hi) - exp_phi2(b)) / safe_a

@@ -531,15 +531,19 @@ def _flow(a, b, lam_fast, lam_slow, x0, v, h):
     """
     from ._numerics import exp_dd, exp_dd1, exp_dd2
 
-    h = np.asarray(h, dtype=float)
-    fa, fb = lam_fast * h, lam_slow * h
-    shifted = a - lam_slow * np.eye(2)
-    ax0 = x0 @ shifted.T
-    bv = v @ b.T
-    abv = bv @ shifted.T
+    h, fa, fb, ax0, bv, abv = _sylvester_terms(a, b, lam_fast, lam_slow, x0, v, h)
     col = lambda w: w[:, None]  # noqa: E731
     return (col(np.exp(fb)) * x0 + col(h * exp_dd(fa, fb)) * ax0
             + col(h * exp_dd1(fb)) * bv + col(h * h * exp_dd2(fa, fb)) * abv)
+
+
+def _sylvester_terms(a, b, lam_fast, lam_slow, x0, v, h):
+    """The pieces Sylvester's formula combines: (h, lam_f h, lam_s h, (A - lam_s I) x0, B v,
+    (A - lam_s I) B v), each row of x0, v, h one case."""
+    h = np.asarray(h, dtype=float)
+    shifted = a - lam_slow * np.eye(2)
+    bv = v @ b.T
+    return h, lam_fast * h, lam_slow * h, x0 @ shifted.T, bv, bv @ shifted.T
 
 
 def _flow_integral(a, b, lam_fast, lam_slow, x0, v, h):
@@ -548,12 +552,7 @@ def _flow_integral(a, b, lam_fast, lam_slow, x0, v, h):
     Omega(h) = h^2 E[0, 0, lam_s h] I + h^3 E[0, 0, lam_f h, lam_s h] (A - lam_s I) on B v."""
     from ._numerics import exp_dd1, exp_dd2, exp_dd3, exp_phi2
 
-    h = np.asarray(h, dtype=float)
-    fa, fb = lam_fast * h, lam_slow * h
-    shifted = a - lam_slow * np.eye(2)
-    ax0 = x0 @ shifted.T
-    bv = v @ b.T
-    abv = bv @ shifted.T
+    h, fa, fb, ax0, bv, abv = _sylvester_terms(a, b, lam_fast, lam_slow, x0, v, h)
     col = lambda w: w[:, None]  # noqa: E731
     return (col(h * exp_dd1(fb)) * x0 + col(h * h * exp_dd2(fa, fb)) * ax0
             + col(h * h * exp_phi2(fb)) * bv + col(h ** 3 * exp_dd3(fa, fb)) * abv)
