@@ -182,6 +182,10 @@ def margins(num, den, period_s) -> Margins:
     # Im(N conj D) = NI DR - NR DI is odd in w: divide by w, keep even powers -> poly in v.
     q = polymul(ni, dr) - polymul(nr, di)
     phase_v = _positive_real_roots(q[..., 1::2])
+    # A double integration (an integrating plant under an integrating governor) tends to
+    # -180 deg as w -> 0: the root found there (w ~ 1e-8, |L| ~ 1e14) is that limit, not a
+    # crossing. Frequencies below w = 1e-6 (omega T < 2e-6) are taken as zero.
+    phase_v = np.where(phase_v < 1e-12, np.nan, phase_v)
     # |N|^2 - |D|^2 is even in w -> poly in v.
     nn = polymul(nr, nr) + polymul(ni, ni)
     dd = polymul(dr, dr) + polymul(di, di)

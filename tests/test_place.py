@@ -294,3 +294,20 @@ def test_sweep_over_the_generator_axes_equals_design():
                        (["--load", "0.5", "--load-exponent", "3"], "--load")):
         bad = CliRunner().invoke(main, ["sweep", str(SPEC), *args])
         assert bad.exit_code == 2 and word in bad.stderr, (args, bad.output)
+
+
+def test_gain_margin_of_a_doubly_integrating_loop_against_a_grid():
+    """k = 1 under an integrating governor tends to -180 deg as w -> 0: that limit is not a
+    crossing (it was reported as GM -292 dB at w = 1e-8). The margin is the real crossing,
+    found here on a dense w grid by the sign change of Im L with Re L < 0."""
+    from dieselz.frequency import open_loop, open_loop_at_w
+    d = design(placed(ROOT / "engines" / "w6l20-genset.toml", 1.0))
+    num, den = open_loop(d.plant, d.controller)
+    w = np.geomspace(1e-4, 1e4, 2_000_001)
+    L = open_loop_at_w(num, den, w[None, :])[0]
+    cross = np.nonzero((np.sign(L.imag[:-1]) != np.sign(L.imag[1:])) & (L.real[:-1] < 0))[0]
+    gm = -20 * np.log10(np.abs(L[cross]))
+    i = np.argmin(gm)
+    assert_allclose(d.margins.gain_margin_w[0], w[cross[i]], rtol=1e-5)
+    assert_allclose(d.margins.gain_margin_db[0], gm[i], rtol=1e-5)
+    assert d.margins.gain_margin_db[0] > 0
