@@ -287,9 +287,12 @@ def validate(spec_files):
               help="Output directory (default: out/<file stem>/).")
 @click.option("--json", "as_json", is_flag=True, help="Print the JSON summary on stdout, and nothing else.")
 @click.option("--no-plots", is_flag=True, help="Skip sim.png.")
+@click.option("--trace", type=click.Path(dir_okay=False), default=None, metavar="FILE.csv",
+              help="Also write the governor's trace: one row per firing with the speed it read, the "
+                   "set-point and the rack it produced (every digit), to check an exported governor.")
 @debug_option
 def simulate_command(spec_file, period, damping, setpoint_step, load_step, duration, requirements,
-                     out, as_json, no_plots):
+                     out, as_json, no_plots, trace):
     """Run the designed governor on the nonlinear engine of FILE.
 
     The engine is (1)-(5) at full scale: fuel pump m_f = Kp F_r omega, the pressure build-up
@@ -310,7 +313,7 @@ def simulate_command(spec_file, period, damping, setpoint_step, load_step, durat
     """
     from .report import to_json
     from .simulate import (check_requirements, parse_requirement, simulate, simulation_report,
-                           simulation_summary, write_csv)
+                           simulation_summary, write_csv, write_trace)
     from .spec import load_spec
 
     spec = load_spec(spec_file).with_overrides(period_s=period, damping_ratio=damping, names=OVERRIDE_NAMES)
@@ -321,6 +324,11 @@ def simulate_command(spec_file, period, damping, setpoint_step, load_step, durat
                          "interval instead, a different controller. Design at the firing interval (no "
                          "--period, no design.period_s) to simulate it"], spec.source)
     gates = [parse_requirement(text) for text in requirements]
+    if trace is not None:            # checked before the run (DIR itself is made for it)
+        tdir = os.path.dirname(os.path.abspath(trace))
+        if tdir != os.path.abspath(_out_dir(spec_file, out)) and not (
+                os.path.isdir(tdir) and os.access(tdir, os.W_OK)):
+            raise OutputError(f"--trace {trace}: cannot write to {tdir}")
     sim = simulate(spec, setpoint_step_rpm=setpoint_step, load_step=load_step, duration_s=duration)
     out_dir = _out_dir(spec_file, out)
     _make_dir(out_dir)
@@ -332,6 +340,9 @@ def simulate_command(spec_file, period, damping, setpoint_step, load_step, durat
         csv_path = os.path.join(out_dir, "sim.csv")
         write_csv(sim, csv_path)
         files.append(csv_path)
+        if trace is not None:
+            write_trace(sim, trace)
+            files.append(str(trace))
     except OSError as exc:
         raise OutputError(f"cannot write into {out_dir}: {exc.strerror or exc}") from None
     if as_json:
@@ -343,6 +354,61 @@ def simulate_command(spec_file, period, damping, setpoint_step, load_step, durat
     check_requirements(gates, sim.metric_values())
     if gates:
         _err(f"all {len(gates)} requirement(s) hold")
+
+
+@main.command("export")
+@click.argument("source", metavar="FILE", type=click.Path(dir_okay=False))
+@click.option("--lang", type=click.Choice(["c", "json"]), required=True,
+              help="c: dieselz_governor.h and dieselz_governor.c (C99) into DIR; json: the parameter set on stdout.")
+@click.option("--out", "out", type=click.Path(file_okay=False), default=None, metavar="DIR",
+              help="Output directory for --lang c (default: out/<file stem>/).")
+@debug_option
+def export_command(source, lang, out):
+    """Write the designed governor as code a governor runs, or as its parameter set.
+
+    FILE is an engine spec (designed here) or a design's report.json. The code is the
+    governor `dieselz simulate` runs, operation for operation: the paper's PI with its
+    conditional integration, or the RST governor of pole placement on the limited racks,
+    the rack limits, every coefficient to 17 significant digits, and a header comment with
+    the engine, period, damping, margins, version and spec. The C99 uses no allocation, no
+    globals and no libm; its interface is dz_governor_init, dz_governor_step and
+    dz_governor_set_setpoint. The computation delay is the caller's (documented in the
+    header). --lang json prints the parameter set.
+    """
+    import json as _json
+
+    from .export import parameters, parameters_from_report
+    from .files import write_text
+    from .report import to_json
+
+    if source.lower().endswith(".json"):
+        try:
+            with open(source, encoding="utf-8") as fh:
+                rep = _json.load(fh)
+            params = parameters_from_report(rep)
+        except OSError as exc:
+            raise SpecError([f"cannot read: {exc.strerror}"], source) from None
+        except (ValueError, KeyError, TypeError) as exc:
+            raise SpecError([f"not a dieselz report.json ({type(exc).__name__}: {exc})"], source) from None
+        if rep.get("controller", {}).get("status") != "ok":
+            raise SpecError(["the report has no design (controller.status is not ok)"], source)
+    else:
+        from .pipeline import design as run_design
+        from .spec import load_spec
+        params = parameters(run_design(load_spec(source)))
+    if lang == "json":
+        click.echo(to_json(params), nl=False)
+        return
+    from .export.c import render
+    out_dir = _out_dir(source, out)
+    _make_dir(out_dir)
+    try:
+        for name, text in render(params).items():
+            path = os.path.join(out_dir, name)
+            write_text(path, text)
+            _err(f"wrote {path}")
+    except OSError as exc:
+        raise OutputError(f"cannot write into {out_dir}: {exc.strerror or exc}") from None
 
 
 @main.command("sweep")

@@ -1,0 +1,105 @@
+"""The runtime governor: the designed controller as a difference equation, once per sample.
+
+``simulate`` runs these objects on the nonlinear engine, and ``export`` writes the same
+arithmetic as C and Structured Text: the paper's PI (34) with conditional integration, and the
+RST governor of pole placement, P u = T w - R y, running on the limited racks. Deviations are
+from the operating point: u the rack's (fraction of travel), w the set-point's and y the
+measured speed's (rpm).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .errors import DieselzError
+
+__all__ = ["ANTI_WINDUP", "ANTI_WINDUP_RST", "PIGovernor", "RSTGovernor", "governor_for", "GovernorError"]
+
+
+class GovernorError(DieselzError):
+    """The designed controller is not one the runtime governor can run."""
+
+
+ANTI_WINDUP = ("conditional integration: the PI (34) in position form u(k) = r0 e(k) + I(k), "
+               "I(k) = I(k-1) + (r0 + r1) e(k-1), rack = clip(rack0 + u(k)); the integrator "
+               "holds while the rack is at a limit and the error would drive it further in")
+
+ANTI_WINDUP_RST = ("limited past outputs: the RST recursion P u = T w - R y runs on the racks the pump "
+                   "really got (the limited ones), so its states never wind up")
+
+
+class PIGovernor:
+    """The digital PI governor (34), run once per sample; ``update(e)`` returns the rack
+    deviation u(k) for the speed error e(k) = n_set - n(k) in rpm.
+
+    Position form u(k) = r0 e(k) + I(k), I(k) = I(k-1) + (r0 + r1) e(k-1): the difference
+    equation u(k) - u(k-1) = r0 e(k) + r1 e(k-1) of (34) while u is inside [u_lo, u_hi].
+    Anti-windup by conditional integration: while the last u was at a limit, an integrator
+    step that would drive it further in is skipped. With no limits (the defaults) it is (34).
+    """
+
+    def __init__(self, r0, r1, u_lo=-math.inf, u_hi=math.inf):
+        self.r0, self.ki = float(r0), float(r0) + float(r1)
+        self.u_lo, self.u_hi = float(u_lo), float(u_hi)
+        self.integral = self.u = self.e = 0.0              # in equilibrium before the first sample
+
+    def step(self, w_k: float, y_k: float, e_k: float) -> float:
+        """One sample: the set-point and measurement deviations (unused: the PI sees e only)
+        and the error e = n_set - n, computed once by the caller."""
+        return self.update(e_k)
+
+    def update(self, e_k: float) -> float:
+        step = self.ki * self.e
+        if not ((self.u >= self.u_hi and step > 0.0) or (self.u <= self.u_lo and step < 0.0)):
+            self.integral += step
+        self.u = min(max(self.r0 * e_k + self.integral, self.u_lo), self.u_hi)
+        self.e = e_k
+        return self.u
+
+
+class RSTGovernor:
+    """A governor P(z) u = T(z) w - R(z) y of any order (``design.design_place``), run once per
+    sample: ``step(w, y, e)`` returns the rack deviation u(k) for the set-point and measured
+    speed deviations w(k), y(k) in rpm (descending coefficients, P monic, equal lengths):
+
+        u(k) = sum_i t_i w(k-i) - sum_i r_i y(k-i) - sum_{i>=1} p_i u(k-i).
+
+    The droop, if any, is inside P = S + kappa R. Anti-windup: the past outputs in the
+    recursion are the limited ones (the controller's states follow the rack the pump really
+    got: Astrom and Wittenmark, "Computer-Controlled Systems", 3rd ed., sec. 9.4, with the
+    observer poles at the origin). With no limits (the defaults) it is the linear governor.
+    """
+
+    def __init__(self, r, p, t, u_lo=-math.inf, u_hi=math.inf):
+        self.r, self.p, self.t = (np.asarray(v, dtype=float) for v in (r, p, t))
+        self.u_lo, self.u_hi = float(u_lo), float(u_hi)
+        m = self.p.size - 1
+        self.w_past, self.y_past, self.u_past = np.zeros(m), np.zeros(m), np.zeros(m)   # k-1 .. k-m
+
+    def step(self, w_k: float, y_k: float, e_k: float = 0.0) -> float:
+        t, r, p = self.t, self.r, self.p
+        u = (t[0] * w_k - r[0] * y_k + t[1:] @ self.w_past - r[1:] @ self.y_past
+             - p[1:] @ self.u_past) / p[0]
+        u = min(max(u, self.u_lo), self.u_hi)
+        if self.u_past.size:
+            self.w_past = np.concatenate([[w_k], self.w_past[:-1]])
+            self.y_past = np.concatenate([[y_k], self.y_past[:-1]])
+            self.u_past = np.concatenate([[u], self.u_past[:-1]])
+        return u
+
+
+def governor_for(controller, u_lo=-math.inf, u_hi=math.inf):
+    """The runtime governor of a designed controller (batch of one): the PI (34) with
+    conditional integration for the paper's method, the RST recursion for pole placement."""
+    method = "cancel" if controller.method is None else str(np.ravel(controller.method)[0])
+    r = np.asarray(controller.r).reshape(-1, np.shape(controller.r)[-1])[0]
+    if method == "place":
+        p = np.asarray(controller.p).reshape(-1, np.shape(controller.p)[-1])[0]
+        t = np.asarray(controller.t).reshape(-1, np.shape(controller.t)[-1])[0]
+        return RSTGovernor(r, p, t, u_lo, u_hi)
+    p = np.ravel(controller.p)
+    if p.size != 2 or abs(p[1] + 1.0) > 1e-9:      # (21): P(z) = z - 1, up to the solve's rounding
+        raise GovernorError(f"the governor is not the paper's PI (P(z) = {p.tolist()})")
+    return PIGovernor(r[0], r[1], u_lo, u_hi)
