@@ -358,8 +358,9 @@ def simulate_command(spec_file, period, damping, setpoint_step, load_step, durat
 
 @main.command("export")
 @click.argument("source", metavar="FILE", type=click.Path(dir_okay=False))
-@click.option("--lang", type=click.Choice(["c", "json"]), required=True,
-              help="c: dieselz_governor.h and dieselz_governor.c (C99) into DIR; json: the parameter set on stdout.")
+@click.option("--lang", type=click.Choice(["c", "st", "json"]), required=True,
+              help="c: dieselz_governor.h and dieselz_governor.c (C99) into DIR; st: dieselz_governor.st "
+                   "(IEC 61131-3 Structured Text, a FUNCTION_BLOCK) into DIR; json: the parameter set on stdout.")
 @click.option("--out", "out", type=click.Path(file_okay=False), default=None, metavar="DIR",
               help="Output directory for --lang c (default: out/<file stem>/).")
 @debug_option
@@ -370,7 +371,8 @@ def export_command(source, lang, out):
     governor `dieselz simulate` runs, operation for operation: the paper's PI with its
     conditional integration, or the RST governor of pole placement on the limited racks,
     the rack limits, every coefficient to 17 significant digits, and a header comment with
-    the engine, period, damping, margins, version and spec. The C99 uses no allocation, no
+    the engine, period, damping, margins, version and spec. --lang st writes the same as one
+    IEC 61131-3 FUNCTION_BLOCK (CODESYS / TwinCAT subset). The C99 uses no allocation, no
     globals and no libm; its interface is dz_governor_init, dz_governor_step and
     dz_governor_set_setpoint. The computation delay is the caller's (documented in the
     header). --lang json prints the parameter set.
@@ -399,7 +401,10 @@ def export_command(source, lang, out):
     if lang == "json":
         click.echo(to_json(params), nl=False)
         return
-    from .export.c import render
+    if lang == "st":
+        from .export.st import render
+    else:
+        from .export.c import render
     out_dir = _out_dir(source, out)
     _make_dir(out_dir)
     try:

@@ -112,3 +112,90 @@ def test_export_json_is_the_parameter_set_and_bad_input_is_exit_2(tmp_path):
     assert bad.exit_code == 2 and "not a dieselz report.json" in bad.stderr
     bad = run("export", path, "--lang", "fortran")
     assert bad.exit_code == 2
+
+
+# --- Structured Text ----------------------------------------------------------------------
+
+
+def st_to_python(text):
+    """A small translation of the generated ST subset into Python: the constants, the state
+    (zero-initialised) and the body, so that the FUNCTION_BLOCK can be run on a trace."""
+    import re
+    consts, arrays, body, section = {}, {}, [], None
+    for raw in text.splitlines():
+        line = re.sub(r"\(\*.*?\*\)", "", raw).strip()
+        if not line or line.startswith("(*") or line.endswith("*)") and "(*" not in line:
+            continue
+        if line in ("VAR_INPUT", "VAR_OUTPUT", "VAR", "VAR CONSTANT", "END_VAR") or line.startswith("FUNCTION_BLOCK") \
+                or line == "END_FUNCTION_BLOCK":
+            section = line
+            continue
+        if section in ("VAR_INPUT", "VAR_OUTPUT"):        # set by the caller (the test)
+            continue
+        if section in ("VAR", "VAR CONSTANT"):
+            name, rest = [x.strip() for x in line.rstrip(";").split(":", 1)]
+            match = re.match(r"ARRAY\[0\.\.(\d+)\] OF LREAL(?: := \[(.*)\])?", rest)
+            if match:
+                arrays[name] = ([float(v) for v in match.group(2).split(",")] if match.group(2)
+                                else [0.0] * (int(match.group(1)) + 1))
+            elif ":=" in rest:
+                consts[name] = float(rest.split(":=")[1])
+            else:
+                consts[name] = 0
+            continue
+        if section == "END_VAR":                           # after the declarations: the body
+            body.append(line)
+    py, depth = [], 0
+    for line in body:
+        m_for = re.match(r"FOR (\w+) := (-?\d+) TO (-?\d+)(?: BY (-?\d+))? DO$", line)
+        if line.startswith("IF ") and line.endswith(" THEN"):
+            cond = line[3:-5]
+            py.append("    " * depth + f"if {cond}:")
+            depth += 1
+        elif line == "ELSE":
+            py.append("    " * (depth - 1) + "else:")
+        elif line in ("END_IF;", "END_FOR;"):
+            depth -= 1
+        elif m_for:
+            var, lo, hi, by = m_for.groups()
+            by = int(by or 1)
+            py.append("    " * depth + f"for {var} in range({lo}, {int(hi) + (1 if by > 0 else -1)}, {by}):")
+            depth += 1
+        else:
+            py.append("    " * depth + line.rstrip(";").replace(":=", "="))
+    code = "\n".join(py)
+    code = re.sub(r"\bAND\b", "and", re.sub(r"\bOR\b", "or", re.sub(r"\bNOT\b", "not", code)))
+    return consts, arrays, compile(code, "dieselz_governor.st", "exec")
+
+
+@pytest.mark.parametrize("spec", ["5rta58.toml", "w6l20-genset.toml", "man6l2131-genset.toml"])
+def test_exported_structured_text_parses_and_runs_as_the_trace(tmp_path, spec):
+    blark = pytest.importorskip("blark")
+    path = ROOT / "engines" / spec
+    res = run("export", path, "--lang", "st", "--out", tmp_path / "st")
+    assert res.exit_code == 0, res.output
+    text = (tmp_path / "st" / "dieselz_governor.st").read_text()
+    parsed = blark.parse_source_code(text)
+    assert parsed.exception is None, parsed.exception
+    consts, arrays, code = st_to_python(text)
+    params = json.loads(run("export", path, "--lang", "json").stdout)
+    trace = tmp_path / "trace.csv"
+    assert run("simulate", path, "--setpoint-step", 0.2 * params["operating_speed_rpm"], "--duration", "4",
+               "--no-plots", "--out", tmp_path / "sim", "--trace", trace).exit_code == 0
+    with open(trace) as fh:
+        rows = list(csv.DictReader(fh))
+    ns = dict(consts) | {k: list(v) for k, v in arrays.items()}
+    ns.update(init=True, setpoint_rpm=float(rows[0]["setpoint_rpm"]), measured_rpm=0.0,
+              rack0=params["operating_rack"], rack=0.0)
+    ns["setpoint_rpm"] = params["operating_speed_rpm"]
+    exec(code, {}, ns)
+    ns["init"] = False
+    ns["setpoint_rpm"] = float(rows[0]["setpoint_rpm"])
+    got = []
+    for r in rows:
+        ns["measured_rpm"] = float(r["measured_speed_rpm"])
+        exec(code, {}, ns)
+        got.append(ns["rack"])
+    want = np.array([float(r["rack"]) for r in rows])
+    assert np.max(np.abs(np.array(got) - want)) <= 1e-12
+    assert np.any(want == params["rack_max"])
