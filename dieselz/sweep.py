@@ -204,7 +204,7 @@ _LOOP_COLUMNS = {
 _RESULT_COLUMNS = (
     Column("damping_ratio", "number", "target damping ratio of the dominant closed-loop pair"),
     Column("period_s", "number", "sampling period (the firing interval unless --period or the spec sets one)"),
-    Column("controller_gain", "number", "Kc of (30)"),
+    Column("controller_gain", "number", "Kc of (30) (pole placement: R(z)'s leading coefficient)"),
     Column("r0", "number", "R(z) = r0 + r1 z^-1 of (34)"),
     Column("r1", "number", "R(z) = r0 + r1 z^-1 of (34)"),
     Column("gain_margin_db", "number", "gain margin (inf: no phase crossover)"),
