@@ -379,7 +379,7 @@ def export_command(source, lang, out):
     """
     import json as _json
 
-    from .export import parameters, parameters_from_report
+    from .export import check, parameters, parameters_from_report
     from .files import write_text
     from .report import to_json
 
@@ -392,8 +392,9 @@ def export_command(source, lang, out):
             raise SpecError([f"cannot read: {exc.strerror}"], source) from None
         except (ValueError, KeyError, TypeError) as exc:
             raise SpecError([f"not a dieselz report.json ({type(exc).__name__}: {exc})"], source) from None
-        if rep.get("controller", {}).get("status") != "ok":
+        if not isinstance(rep, dict) or rep.get("controller", {}).get("status") != "ok":
             raise SpecError(["the report has no design (controller.status is not ok)"], source)
+        check(params, source)
     else:
         from .pipeline import design as run_design
         from .spec import load_spec

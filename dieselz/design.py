@@ -38,6 +38,8 @@ REASONS = {
                                 "cancel; use design.method = \"place\" (pole placement)",
     "no_wn_meets_ms": "no natural frequency of the pair keeps every closed-loop pole inside the unit "
                       "circle with Ms below design.max_sensitivity",
+    "wn_beyond_nyquist": "the pair's damped frequency wn sqrt(1 - zeta^2) reaches pi/T, the Nyquist "
+                         "frequency: a pair there aliases (lower design.natural_frequency_rad_s)",
     "plant_order_too_high": "the delays make the sampled plant of order above 40 (an injection delay of "
                             "many periods): the w-plane polynomials of the margins lose their accuracy "
                             "there; sample slower or shorten the delay",
@@ -576,6 +578,7 @@ def design_place(plant: SampledPlant, damping_ratio, natural_frequency_rad_s, dr
     degenerate = ~(np.all(np.isfinite(b), axis=-1) & np.all(np.isfinite(a), axis=-1)
                    & np.isfinite(wn) & (wn > 0) & np.isfinite(T))
     safe_wn = np.where(degenerate, 1.0, wn)
+    aliased = ~degenerate & (safe_wn * T * np.sqrt(1.0 - zeta * zeta) >= np.pi)
     target = place_poles(plant, zeta, safe_wn * T)
     d_coeffs = poly_from_roots(target)
     a_int = np.concatenate([a, np.zeros(batch + (1,))], axis=-1)
@@ -596,6 +599,7 @@ def design_place(plant: SampledPlant, damping_ratio, natural_frequency_rad_s, dr
         t = t0[..., None] * observer_poly / lead
     status = np.full(batch, "ok", dtype="<U24")
     status = np.where(singular, "sylvester_singular", status)
+    status = np.where(aliased, "wn_beyond_nyquist", status)
     status = np.where(degenerate, "degenerate_plant", status)
     bad = status != "ok"
     nan = np.nan

@@ -199,3 +199,80 @@ def test_exported_structured_text_parses_and_runs_as_the_trace(tmp_path, spec):
     want = np.array([float(r["rack"]) for r in rows])
     assert np.max(np.abs(np.array(got) - want)) <= 1e-12
     assert np.any(want == params["rack_max"])
+
+
+# --- found by an independent review ---------------------------------------------------------
+
+
+def test_st_names_are_distinct_ignoring_case(tmp_path):
+    """IEC 61131-3 names ignore case: an input rack0 beside a constant RACK0 is one name."""
+    import re
+    for spec in ("5rta58.toml", "man6l2131-genset.toml"):
+        run("export", ROOT / "engines" / spec, "--lang", "st", "--out", tmp_path / spec)
+        text = (tmp_path / spec / "dieselz_governor.st").read_text()
+        names = [m.group(1).upper() for m in re.finditer(r"^\s+(\w+) : (?!=)", text, re.M)]
+        assert len(names) == len(set(names)), sorted(names)
+
+
+@pytest.mark.skipif(CC is None, reason="no C compiler on this machine (CI has one)")
+def test_init_is_a_steady_state_with_droop(tmp_path):
+    """init(set-point, rack0) away from the operating point, with 4 % droop: fed the speed the
+    droop gives at that rack, the rack holds (it kicked before the fix)."""
+    path = ROOT / "engines" / "man6l2131-genset.toml"
+    exe = compiled(tmp_path, path)
+    p = json.loads(run("export", path, "--lang", "json").stdout)
+    rpm0, rack0 = p["operating_speed_rpm"], p["operating_rack"]
+    rack = 0.95
+    y = (sum(p["t"]) * 0.0 - sum(p["p"]) * (rack - rack0)) / sum(p["r"])     # the steady speed deviation
+    assert_close = 1e-12
+    trace = tmp_path / "steady.csv"
+    with open(trace, "w") as fh:
+        fh.write("firing,time_s,measured_speed_rpm,setpoint_rpm,rack\n")
+        for k in range(20):
+            fh.write(f"{k},0.0,{rpm0 + y!r},{rpm0!r},0.0\n")
+    got = [float(v) for v in subprocess.run([str(exe), str(trace), repr(rack), repr(rpm0)], check=True,
+                                            capture_output=True, text=True).stdout.split()]
+    assert max(abs(g - rack) for g in got) <= assert_close
+    assert abs(y + 0.04 * rpm0 * (rack - rack0)) < 1e-9 * rpm0      # the droop law: 4 % of rpm per full rack
+
+
+@pytest.mark.skipif(CC is None, reason="no C compiler on this machine (CI has one)")
+def test_names_with_comment_delimiters_do_not_break_the_code(tmp_path):
+    blark = pytest.importorskip("blark")
+    spec = tmp_path / "odd.toml"
+    spec.write_text((ROOT / "engines" / "5rta58.toml").read_text().replace(
+        'name = "Sulzer 5RTA58"', 'name = "Test */ (*) engine"'))
+    assert run("export", spec, "--lang", "c", "--out", tmp_path / "c").exit_code == 0
+    subprocess.run([CC, *FLAGS, "-c", str(tmp_path / "c" / "dieselz_governor.c"), "-o", str(tmp_path / "g.o")],
+                   check=True, capture_output=True)
+    assert run("export", spec, "--lang", "st", "--out", tmp_path / "st").exit_code == 0
+    assert blark.parse_source_code((tmp_path / "st" / "dieselz_governor.st").read_text()).exception is None
+
+
+@pytest.mark.parametrize("key,value,word", [("p", [1.0, float("nan")], "controller.p"), ("r", "abc", "controller.r"),
+                                            ("p", [1.0, 0.1, 0.2, 0.3], "one length"), ("p0", 0.0, "leading")])
+def test_a_malformed_report_is_refused(tmp_path, key, value, word):
+    path = ROOT / "engines" / "w6l20-genset.toml"
+    assert run("design", path, "--no-plots", "--out", tmp_path / "d").exit_code == 0
+    rep = json.loads((tmp_path / "d" / "report.json").read_text())
+    if key == "p0":
+        rep["controller"]["p"][0] = value
+    else:
+        rep["controller"][key] = value
+    (tmp_path / "bad.json").write_text(json.dumps(rep))
+    for lang in ("json", "c", "st"):
+        res = run("export", tmp_path / "bad.json", "--lang", lang, "--out", tmp_path / "o")
+        assert res.exit_code == 2 and word in res.stderr and "Traceback" not in res.output, res.output
+
+
+def test_a_given_wn_beyond_nyquist_is_refused():
+    import dataclasses
+    from dieselz.errors import DesignError
+    from dieselz.pipeline import design
+    from dieselz.spec import load_spec
+    s = load_spec(ROOT / "engines" / "5rta58.toml")
+    s = dataclasses.replace(s, design=dataclasses.replace(s.design, method="place", damping_ratio=0.3,
+                                                          natural_frequency_rad_s=1e6))
+    with pytest.raises(DesignError) as info:
+        design(s)
+    assert info.value.reason == "wn_beyond_nyquist"

@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-__all__ = ["parameters", "parameters_from_report", "FORMAT"]
+__all__ = ["parameters", "parameters_from_report", "check", "FORMAT"]
 
 FORMAT = "dieselz-governor/1"
 
@@ -54,6 +54,35 @@ def parameters(result) -> dict:
         r0, r1 = params["r"][:2]
         params["r0"], params["r1"] = r0, r1
         params["integral_gain"] = r0 + r1            # as dieselz.governor.PIGovernor computes it
+    return params
+
+
+def check(params: dict, source=None) -> dict:
+    """Refuse a parameter set the code could not run exactly (SpecError naming the key): R, P
+    and T finite lists of one length, P's leading coefficient not zero, finite limits."""
+    from ..errors import SpecError
+    problems = []
+    lists = {}
+    for key in ("r", "p", "t"):
+        v = params.get(key)
+        if not isinstance(v, list) or not v or not all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v):
+            problems.append(f"controller.{key}: must be a list of finite numbers (got {v!r:.80})")
+        else:
+            lists[key] = v
+    if len(lists) == 3 and len({len(v) for v in lists.values()}) != 1:
+        problems.append("controller.r, controller.p, controller.t: must have one length (got "
+                        + ", ".join(str(len(v)) for v in lists.values()) + ")")
+    if "p" in lists and lists["p"][0] == 0:
+        problems.append("controller.p: its leading coefficient must not be 0")
+    for key in ("operating_speed_rpm", "operating_rack", "rack_max", "period_s"):
+        v = params.get(key)
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+            problems.append(f"{key}: must be a finite number (got {v!r})")
+    if params.get("kind") == "pi" and "r" in lists and len(lists["r"]) != 2:
+        problems.append("controller.r: the PI has two coefficients")
+    if problems:
+        raise SpecError(problems, source)
     return params
 
 
