@@ -22,6 +22,11 @@ def _array(values) -> str:
     return "[" + ", ".join(_lreal(v) for v in values) + "]"
 
 
+# The rack deviation held inside its limits (both governors)
+_CLAMP = ["    IF uk < U_MIN THEN", "        uk := U_MIN;", "    END_IF;",
+          "    IF uk > U_MAX THEN", "        uk := U_MAX;", "    END_IF;"]
+
+
 def render(p: dict) -> dict:
     """{"dieselz_governor.st": text} for a parameter set."""
     m = len(p["p"]) - 1
@@ -73,12 +78,7 @@ def render(p: dict) -> dict:
             "        integral := integral + step_i;",
             "    END_IF;",
             "    uk := R0 * e_k + integral;",
-            "    IF uk < U_MIN THEN",
-            "        uk := U_MIN;",
-            "    END_IF;",
-            "    IF uk > U_MAX THEN",
-            "        uk := U_MAX;",
-            "    END_IF;",
+            *_CLAMP,
             "    u := uk;",
             "    e := e_k;",
             "    rack := OP_RACK + uk;",
@@ -124,12 +124,7 @@ def render(p: dict) -> dict:
             "        acc_p := acc_p + P[i] * u_past[i - 1];",
             "    END_FOR;",
             "    uk := (T[0] * w - R[0] * y + acc_t - acc_r - acc_p) / P[0];",
-            "    IF uk < U_MIN THEN",
-            "        uk := U_MIN;",
-            "    END_IF;",
-            "    IF uk > U_MAX THEN",
-            "        uk := U_MAX;",
-            "    END_IF;",
+            *_CLAMP,
             "    (* anti-windup: the recursion runs on the limited racks *)",
             f"    FOR i := {m - 1} TO 1 BY -1 DO",
             "        w_past[i] := w_past[i - 1];",
