@@ -58,8 +58,6 @@ def evaluate(plant: SampledPlant, ctrl: Controller) -> Evaluation:
 def _merge(parts, groups, size):
     """One dataclass of arrays from ``parts`` (same class), part i holding rows ``groups[i]``;
     trailing axes padded to the largest (NaN, False, 0 or "")."""
-    if len(parts) == 1 and np.array_equal(groups[0], np.arange(size)):
-        return parts[0]
     values = {}
     for f in fields(parts[0]):
         items = [getattr(p, f.name) for p in parts]
@@ -79,15 +77,15 @@ def _merge(parts, groups, size):
 
 def _by_order(plant: SampledPlant, fn, *row_args, key=None):
     """``fn(plant_of_one_order, *args_of_those_rows)`` for each order in the batch (and value
-    of ``key``, e.g. the method), merged."""
+    of ``key``, e.g. the method), merged back into row order."""
     order = np.ravel(plant.order)
     code = order if key is None else order * 2 + np.ravel(key)
     orders = np.unique(code)
     if orders.size == 1:
-        return fn(plant.take(np.arange(order.size)), *row_args), None
+        return fn(plant.take(np.arange(order.size)), *row_args)
     groups = [np.nonzero(code == n)[0] for n in orders]
     parts = [fn(plant.take(rows), *(np.asarray(a)[rows] for a in row_args)) for rows in groups]
-    return parts, groups
+    return _merge(parts, groups, order.size)
 
 
 def _check_loop(injection_delay_deg, speed_measurement, computation_delay):
@@ -286,9 +284,7 @@ def design_points(*, cylinders, stroke, rpm, power_kw, fuel_rate_kg_s, rack, ine
         tau, delay, mean = (np.where(too_high, 0, v) for v in (tau, delay, mean))
     plant = discretise(model.gain_rpm_per_rack, model.t1_s, model.t2_s, T, tau, mean, delay,
                        hf_gain=model.hf_gain_rpm_s2)
-    size = T.size
-    parts, groups = _by_order(plant, _design_stages, zeta, place, wn, kappa, ms_max, key=place)
-    ev = parts if groups is None else _merge(parts, groups, size)
+    ev = _by_order(plant, _design_stages, zeta, place, wn, kappa, ms_max, key=place)
     if np.any(too_high):
         ev = replace(ev, controller=replace(ev.controller, status=np.where(
             too_high, "plant_order_too_high", ev.controller.status)))
@@ -297,9 +293,8 @@ def design_points(*, cylinders, stroke, rpm, power_kw, fuel_rate_kg_s, rack, ine
         ideal = discretise(model.gain_rpm_per_rack, model.t1_s, model.t2_s, T, hf_gain=model.hf_gain_rpm_s2)
         paper_ctrl = design_controller(ideal, zeta)
         names = [f.name for f in fields(paper_ctrl) if getattr(paper_ctrl, f.name) is not None]
-        parts, groups = _by_order(plant, lambda p, *c: evaluate(p, Controller(**dict(zip(names, c)))),
-                                  *(getattr(paper_ctrl, name) for name in names))
-        paper = parts if groups is None else _merge(parts, groups, size)
+        paper = _by_order(plant, lambda p, *c: evaluate(p, Controller(**dict(zip(names, c)))),
+                          *(getattr(paper_ctrl, name) for name in names))
     return _read_only(Design(model=model, firing_interval_s=firing, period_overridden=overridden,
                              plant=plant, controller=ev.controller, loop=ev.loop, margins=ev.margins,
                              step=ev.step, spec=spec, paper_design_on_loop=paper))

@@ -141,10 +141,6 @@ def delay_split(delay_s, period_s):
     return np.where(ok, whole, 0).astype(np.int64), np.where(ok, frac, 0.0)
 
 
-def _tri(f_slow, f_cross, f_fast):
-    return (f_slow, f_cross, f_fast)
-
-
 def _tri_mul(f, g):
     """Product of two functions of the upper-triangular A = [[b, 1], [0, a]] held as
     (f(b), f[b, a], f(a)): [[fs, fx], [0, ff]] [[gs, gx], [0, gf]]."""
@@ -207,11 +203,11 @@ def discretise(gain, t1_s, t2_s, period_s, delay_s=0.0, mean=False, computation_
 
     e_a, e_b = np.exp(a_), np.exp(b_)
     e_ab = exp_dd(a_, b_)
-    phi = _tri(e_b, e_ab, e_a)                                          # e^{A}
-    # Gamma0 = Psi(r0) B, Gamma1 = e^{A r0} Psi(f) B
-    g0 = (r0 * r0 * exp_dd2(r0 * a_, r0 * b_), r0 * exp_dd1(r0 * a_))
-    psi_f = _tri(f * exp_dd1(f * b_), f * f * exp_dd2(f * a_, f * b_), f * exp_dd1(f * a_))
-    e_r0 = _tri(np.exp(r0 * b_), r0 * exp_dd(r0 * a_, r0 * b_), np.exp(r0 * a_))
+    # Functions of A as (f(b), f[b, a], f(a)). Gamma0 = Psi(r0) B, Gamma1 = e^{A r0} Psi(f) B.
+    psi_r0 = (r0 * exp_dd1(r0 * b_), r0 * r0 * exp_dd2(r0 * a_, r0 * b_), r0 * exp_dd1(r0 * a_))
+    g0 = _tri_b(psi_r0)
+    psi_f = (f * exp_dd1(f * b_), f * f * exp_dd2(f * a_, f * b_), f * exp_dd1(f * a_))
+    e_r0 = (np.exp(r0 * b_), r0 * exp_dd(r0 * a_, r0 * b_), np.exp(r0 * a_))
     g1 = _tri_b(_tri_mul(e_r0, psi_f))
 
     def c_of(v):                           # C v
@@ -232,10 +228,9 @@ def discretise(gain, t1_s, t2_s, period_s, delay_s=0.0, mean=False, computation_
     if np.any(mean):
         # The mean over the last interval, over z^{l+2} A0(z):
         #   C Psi(1) adj(zI - Phi) (Gamma0 z + Gamma1) + (C Jb z + C Ja) A0(z)
-        w = _tri(exp_dd1(b_), exp_dd2(a_, b_), exp_dd1(a_))          # Psi(1)
-        wm = _tri_mul(w, _tri(-e_a, e_ab, -e_b))                     # Psi(1) (Phi - tr Phi I)
-        omega_f = _tri(f * f * exp_phi2(f * b_), f ** 3 * exp_dd3(f * a_, f * b_), f * f * exp_phi2(f * a_))
-        psi_r0 = _tri(r0 * exp_dd1(r0 * b_), r0 * r0 * exp_dd2(r0 * a_, r0 * b_), r0 * exp_dd1(r0 * a_))
+        w = (exp_dd1(b_), exp_dd2(a_, b_), exp_dd1(a_))             # Psi(1)
+        wm = _tri_mul(w, (-e_a, e_ab, -e_b))                        # Psi(1) (Phi - tr Phi I)
+        omega_f = (f * f * exp_phi2(f * b_), f ** 3 * exp_dd3(f * a_, f * b_), f * f * exp_phi2(f * a_))
         ja = _tri_b(omega_f)
         ja = tuple(x + y for x, y in zip(ja, _tri_b(_tri_mul(psi_r0, psi_f))))
         jb = (r0 ** 3 * exp_dd3(r0 * a_, r0 * b_), r0 * r0 * exp_phi2(r0 * a_))

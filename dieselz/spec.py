@@ -70,10 +70,6 @@ class Governor:
     # (0: isochronous). A droop governor needs design.method = "place".
     droop_pct: float = 0.0
 
-    @property
-    def is_ideal(self) -> bool:
-        return self.speed_measurement == "instant" and self.computation_delay == 0
-
 
 @dataclass(frozen=True)
 class DesignTarget:
@@ -101,11 +97,6 @@ class Spec:
     design: DesignTarget = field(default_factory=DesignTarget)
     source: str | None = None
     governor: Governor = field(default_factory=Governor)
-
-    @property
-    def is_ideal_loop(self) -> bool:
-        """The paper's loop: instant measurement, no computation or injection delay."""
-        return self.governor.is_ideal and self.model.injection_delay_deg == 0.0
 
     def with_overrides(self, period_s=None, damping_ratio=None, speed_measurement=None,
                        computation_delay=None, names=None) -> "Spec":

@@ -226,13 +226,11 @@ def test_singular_sylvester_is_refused():
     """A plant zero on a plant pole (a common factor of A and B): the point is refused."""
     d = design(placed(SPEC, 0.0))
     plant = d.plant
-    a = np.asarray(plant.a)
     b = np.array([[1.0, -float(plant.poles[0, 0])]])               # B's zero on A's fast pole
     bad = dataclasses.replace(plant, b=b, b_speed=b)
     c = design_place(bad, 0.7, 2.0)
     assert str(c.status[0]) == "sylvester_singular"
     assert np.all(np.isnan(c.r))
-    assert a.shape == (1, 3)
 
 
 @pytest.mark.parametrize("extra,problem", [
