@@ -11,7 +11,7 @@ from math import factorial
 
 import numpy as np
 
-__all__ = ["exp_dd1", "exp_dd", "exp_dd2", "exp_phi2", "exp_dd3", "polymul"]
+__all__ = ["exp_dd1", "exp_dd", "exp_dd2", "exp_phi2", "exp_dd3", "polymul", "horner", "poly_roots_small"]
 
 
 def exp_dd1(a):
@@ -165,58 +165,199 @@ def _quartic(b, c, d, e):
     return [y - b / 4.0 for y in (y1, y2, y3, y4)]
 
 
-def poly_roots_small(desc):
-    """Roots of batched real polynomials with a nonzero leading coefficient, descending
-    (..., m+1): (..., m) complex.
+# The check a closed-form root set must pass: the monic polynomial rebuilt from the roots
+# equals the given one coefficient by coefficient to this fraction of the coefficient's
+# natural size e_k(|roots|) (the k-th elementary symmetric function of the moduli, which
+# bounds the terms the coefficient sums). A normwise backward error of a few ulps is what the
+# companion matrix's eigenvalues achieve; 1e-12 keeps the closed forms within ~1e3 ulps of it.
+ROOTS_BACKWARD_TOL = 1e-12
 
-    Degrees 1 to 4 in closed form (quadratic formula, Cardano, Ferrari), each root polished
-    by two Newton steps and then checked: every root's backward error below 1e-12 and
-    Vieta's sum and product of the roots within 1e-9 of the coefficients'. The points that
-    fail the check, and every degree above 4, take the companion matrix's eigenvalues
-    (LAPACK), so the answer is as good as that path's at a fraction of its cost (a batched
-    small eigenvalue call costs about a microsecond a matrix).
+# False: every root from the companion matrix's eigenvalues (LAPACK), the path before the
+# closed forms; the tests compare the two.
+CLOSED_FORMS = True
+
+
+def _from_roots(roots):
+    """Monic coefficients (descending, complex) of prod (z - roots), and of prod (z + |roots|)."""
+    batch, m = roots.shape[:-1], roots.shape[-1]
+    coeffs = np.zeros(batch + (m + 1,), complex)
+    size = np.zeros(batch + (m + 1,))
+    coeffs[..., 0] = 1.0
+    size[..., 0] = 1.0
+    mod = np.abs(roots)
+    for i in range(m):
+        coeffs[..., 1:i + 2] -= roots[..., i:i + 1] * coeffs[..., :i + 1].copy()
+        size[..., 1:i + 2] += mod[..., i:i + 1] * size[..., :i + 1].copy()
+    return coeffs, size
+
+
+def _polish(monic, roots, steps=2):
+    """Newton steps on ``roots`` of ``monic``, each one kept only where it lowers |f|: a step
+    never makes a root worse (near a double root Newton's method wanders)."""
+    m = monic.shape[-1] - 1
+    if m == 0:
+        return roots
+    deriv = monic[..., :-1] * np.arange(m, 0, -1)
+    f = _horner(monic, roots)
+    for _ in range(steps):
+        df = _horner(deriv, roots)
+        step = np.where(df != 0, f / df, 0.0)
+        trial = roots - step
+        f_trial = _horner(monic, trial)
+        better = np.isfinite(trial) & (np.abs(f_trial) < np.abs(f))
+        roots = np.where(better, trial, roots)
+        f = np.where(better, f_trial, f)
+    return roots
+
+
+def _closed_form(monic_c, batch):
+    """Closed-form roots of monic polynomials of degree 1-4 (``monic_c`` without the 1)."""
+    m = monic_c.shape[-1]
+    if m == 0:
+        return np.zeros(batch + (0,), complex)
+    c = monic_c.astype(complex)
+    if m == 1:
+        return -c
+    return np.stack({2: _quadratic, 3: _cubic, 4: _quartic}[m](*[c[..., k] for k in range(m)]), axis=-1)
+
+
+def _deflate(monic, root):
+    """The quotient of monic polynomials (real, descending) by (z - root), real ``root``, by
+    backward deflation (from the constant term up): stable for a root of the largest modulus
+    (Wilkinson, "Rounding Errors in Algebraic Processes", 1963), which is what the guesses
+    are in dieselz (a slow pole near z = 1, the w-plane's v = -1 above every crossover).
+    A nonzero ``root`` only; the check in ``poly_roots_small`` judges the result."""
+    m = monic.shape[-1] - 1
+    safe = np.where(root != 0, root, 1.0)
+    q = np.empty(monic.shape[:-1] + (m,))
+    q[..., m - 1] = -monic[..., m] / safe              # p_0 = -r q_0 (ascending)
+    for k in range(1, m):                              # p_k = q_{k-1} - r q_k
+        q[..., m - 1 - k] = (q[..., m - k] - monic[..., m - k]) / safe
+    q[..., 0] = 1.0
+    return q
+
+
+def _conjugate_pairs(roots):
+    """Make each complex root's partner its exact conjugate, as a real polynomial's are (and
+    as LAPACK returns them): each root with Im < 0 paired with the root with Im > 0 nearest
+    its conjugate, where that one is nearer it than the real axis, both set to their mean.
+    A root without a partner is real: its imaginary part is set to 0."""
+    m = roots.shape[-1]
+    if m < 2:
+        return roots
+    upper = roots.imag > 0
+    lower = roots.imag < 0
+    dist = np.abs(np.conj(roots)[..., :, None] - roots[..., None, :])
+    dist = np.where(upper[..., None, :], dist, np.inf)              # partners: Im > 0 only
+    j = np.argmin(dist, axis=-1)
+    partner = np.take_along_axis(roots, j, axis=-1)
+    # a partner only where it is nearer the conjugate than the real axis is (two real roots
+    # with rounding-level imaginary parts of opposite signs are not a pair)
+    near = np.take_along_axis(dist, j[..., None], axis=-1)[..., 0]
+    mutual = lower & (near < 0.5 * np.abs(roots.imag))
+    mean = 0.5 * (np.conj(roots) + partner)                        # the Im > 0 member
+    out = roots.copy()
+    out = np.where(mutual, np.conj(mean), out)
+    # write the Im > 0 member of each pair
+    rows = np.nonzero(mutual)
+    paired = mutual.copy()
+    if rows[0].size:
+        idx = rows[:-1] + (j[rows],)
+        out[idx] = mean[rows]
+        paired[idx] = True
+    # a real polynomial's complex roots come in pairs: a root left without one is real, its
+    # imaginary part rounding (LAPACK returns such roots with Im = 0 too)
+    return np.where(paired, out, out.real + 0j)
+
+
+def poly_roots_small(desc, guesses=None):
+    """Roots of batched real polynomials with a nonzero leading coefficient, descending
+    (..., m+1): (..., m) complex, in no particular order.
+
+    - Trailing coefficients that are exactly zero in every row are roots at z = 0, exactly.
+    - Above degree 4, ``guesses`` (..., k): real approximations of roots (e.g. a cancelled
+      pole), each polished by Newton's method and divided out, while the degree is above 4.
+    - Degrees 1 to 4 in closed form (quadratic formula, Cardano, Ferrari), each root
+      polished by Newton steps that are kept only where they lower |f|.
+
+    Every row's root set is then checked against the whole polynomial: rebuilt from the
+    roots, each coefficient within ROOTS_BACKWARD_TOL of its natural size. The rows that fail
+    (clusters the closed forms lose, guesses that were not roots), and every polynomial still
+    above degree 4, take the companion matrix's eigenvalues (LAPACK): the answer is as good
+    as that path's, at a fraction of its cost where the closed forms hold (a batched small
+    eigenvalue call costs about 1.5 us a 3x3 matrix, 2.5 us a 4x4, 8 us an 8x8).
     """
     desc = np.asarray(desc, dtype=float)
     m = desc.shape[-1] - 1
     batch = desc.shape[:-1]
     if m == 0:
         return np.zeros(batch + (0,), complex)
-    lead = desc[..., :1]
-    c = (desc[..., 1:] / lead).astype(complex)
+    if not CLOSED_FORMS:
+        return _companion_roots(desc)
     with np.errstate(all="ignore"):
-        if m == 1:
-            return -c
-        if m > 4:
+        monic = desc / desc[..., :1]
+        zeros = 0
+        while zeros < m and desc.size and np.all(desc[..., m - zeros] == 0.0):
+            zeros += 1
+        work = monic[..., :m + 1 - zeros]
+        found = []
+        if guesses is not None:
+            for k in range(np.shape(guesses)[-1]):
+                if work.shape[-1] - 1 <= 4:
+                    break
+                g = _polish(work, np.asarray(guesses, dtype=float)[..., k:k + 1].astype(complex))[..., 0].real
+                g = np.where(np.isfinite(g), g, 0.0)
+                found.append(g + 0j)
+                work = _deflate(work, g)
+        if work.shape[-1] - 1 > 4:
             return _companion_roots(desc)
-        cols = [c[..., k] for k in range(m)]
-        roots = np.stack({2: _quadratic, 3: _cubic, 4: _quartic}[m](*cols), axis=-1)
-        monic = np.concatenate([np.ones(batch + (1,)), c.real], axis=-1)
-        deriv = monic[..., :-1] * np.arange(m, 0, -1)
-        for _ in range(2):
-            f = _horner(monic, roots)
-            df = _horner(deriv, roots)
-            step = np.where(df != 0, f / df, 0.0)
-            roots = np.where(np.isfinite(step), roots - step, roots)
-        size = _horner(np.abs(monic), np.abs(roots))
-        backward = np.abs(_horner(monic, roots)) / np.where(size > 0, size, 1.0)
-        total, prod = roots.sum(axis=-1), roots.prod(axis=-1)
-        c_sum, c_prod = -c[..., 0].real, (-1.0) ** m * c[..., -1].real
-        scale_sum = np.abs(roots).sum(axis=-1)
-        scale_prod = np.abs(roots).prod(axis=-1)
-        good = (np.all(np.isfinite(roots), axis=-1) & np.all(backward <= 1e-12, axis=-1)
-                & (np.abs(total - c_sum) <= 1e-9 * np.maximum(scale_sum, 1e-300))
-                & (np.abs(prod - c_prod) <= 1e-9 * np.maximum(scale_prod, 1e-300)))
+        raw = _closed_form(work[..., 1:], batch)
+        head = np.stack(found, axis=-1) if found else np.zeros(batch + (0,), complex)
+        tail = np.zeros(batch + (zeros,), complex)
+        # the closed form's roots, and the same polished; each row keeps the set whose rebuilt
+        # polynomial is nearer its own (at a cluster, polishing moves the roots along it and
+        # may split a conjugate pair)
+        best, best_err = None, None
+        for rest in (raw, _polish(work, raw)):
+            roots = np.concatenate([head, rest, tail], axis=-1)
+            rebuilt, size = _from_roots(roots)
+            err = np.max(np.abs(rebuilt - monic) / np.where(size > 0, size, 1.0), axis=-1)
+            err = np.where(np.all(np.isfinite(roots), axis=-1), err, np.inf)
+            if best is None:
+                best, best_err = roots, err
+            else:
+                take = err <= best_err
+                best = np.where(take[..., None], roots, best)
+                best_err = np.where(take, err, best_err)
+        roots = _conjugate_pairs(best)
+        good = best_err <= ROOTS_BACKWARD_TOL
     if not np.all(good):
         bad = ~good
         roots[bad] = _companion_roots(desc[bad])
     return roots
 
 
-def _horner(coeffs, z):
-    acc = np.zeros(np.broadcast_shapes(coeffs.shape[:-1] + (1,), z.shape), dtype=np.result_type(coeffs, z))
-    for i in range(coeffs.shape[-1]):
-        acc = acc * z + coeffs[..., i, None]
+def horner(coeffs, x):
+    """Batched Horner over the last axis of ``coeffs`` (descending); ``x`` broadcasts against
+    ``coeffs[..., 0]``. In place on one accumulator: the same operations, in the same order,
+    as acc = acc * x + c from zero (so the same bits wherever x is finite), without a new
+    array per coefficient (large temporaries cost more than the arithmetic)."""
+    coeffs = np.asarray(coeffs)
+    shape = np.broadcast_shapes(coeffs.shape[:-1], np.shape(x))
+    acc = np.empty(shape, dtype=np.result_type(coeffs, x))
+    if coeffs.shape[-1] == 0:
+        acc[...] = 0.0
+        return acc
+    acc[...] = coeffs[..., 0]
+    for i in range(1, coeffs.shape[-1]):
+        np.multiply(acc, x, out=acc)
+        acc += coeffs[..., i]
     return acc
+
+
+def _horner(coeffs, z):
+    """``horner`` with ``coeffs`` (..., m+1) against ``z`` (..., k): (..., k)."""
+    return horner(np.asarray(coeffs)[..., None, :], z)
 
 
 def _companion_roots(desc):

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._numerics import polymul
+from ._numerics import poly_roots_small, polymul
 from .design import Controller, damping_of
 from .sampling import SampledPlant
 
@@ -122,11 +122,20 @@ def close_loop(plant: SampledPlant, ctrl: Controller) -> ClosedLoop:
     den = polymul(p, a)
     den[..., 1:] += rb
     num = rb if (b_x is b and (t is r or np.array_equal(t, r, equal_nan=True))) else polymul(t, b_x)
-    finite = np.all(np.isfinite(a_s), axis=(-2, -1))
+    finite = np.all(np.isfinite(a_s), axis=(-2, -1)) & np.all(np.isfinite(den), axis=-1)
     poles = np.full(batch + (size,), np.nan + 0j)
     if np.any(finite):
-        ev = np.linalg.eigvals(np.where(finite[..., None, None], a_s, 0.0))
-        order = np.argsort(-np.abs(ev), axis=-1, kind="stable")
+        # the roots of P A + R B (= the eigenvalues of (24)): closed forms to degree 4, checked
+        # against the polynomial, LAPACK behind them (poly_roots_small). Above degree 4 the
+        # controller's zeros are tried first as roots: the PI's zero cancels the slow plant
+        # pole, so it is (nearly) a closed-loop pole, and dividing it out leaves a quartic.
+        guesses = None
+        if size > 4 and r.shape[-1] == 2:
+            with np.errstate(all="ignore"):
+                guesses = np.where(r[..., :1] != 0, -r[..., 1:] / r[..., :1], 0.0)
+        ev = poly_roots_small(np.where(finite[..., None], den, np.eye(1, size + 1, 0)[0]), guesses)
+        # largest modulus first, and of a conjugate pair (equal moduli) the Im > 0 pole first
+        order = np.lexsort((-ev.imag, -np.abs(ev)), axis=-1)
         ev = np.take_along_axis(ev, order, axis=-1)
         poles = np.where(finite[..., None], ev, poles)
     # The dominant pair: the complex pole (Im > 0) of largest modulus.
@@ -179,9 +188,24 @@ def _horizon(poles, a_s, e0, c_s, stable, tail=_TAIL, modal=None):
     repeated = stable & ~distinct
     if np.any(repeated):
         ev, vecs = np.linalg.eig(a_s[repeated])
-        coef = np.linalg.solve(vecs, e0[repeated][..., None].astype(complex))[..., 0]
-        g[repeated] = np.abs(np.einsum("...i,...ij->...j", c_s[repeated].astype(complex), vecs) * coef)
+        # A defective matrix (a Jordan block, e.g. every pole of a delayed loop at z = 0 when
+        # T >> T2) has no basis of eigenvectors: there each mode's residue is bounded by
+        # ||c|| ||A||^(n-1) ||e0|| (n-1 powers cover a block's k^(n-1) growth), and the
+        # horizon gets n more samples; exact where the poles are all at 0 (the response ends
+        # after n samples), conservative elsewhere.
+        sv = np.linalg.svd(vecs, compute_uv=False)
+        defective = ~(sv[..., -1] > 1e-12 * sv[..., 0])
+        eye_c = np.eye(size, dtype=complex)
+        coef = np.linalg.solve(np.where(defective[..., None, None], eye_c, vecs),
+                               e0[repeated][..., None].astype(complex))[..., 0]
+        g_rep = np.abs(np.einsum("...i,...ij->...j", c_s[repeated].astype(complex), vecs) * coef)
+        norm_a = np.linalg.norm(a_s[repeated], ord=2, axis=(-2, -1))
+        bound = (np.linalg.norm(c_s[repeated], axis=-1) * np.linalg.norm(e0[repeated], axis=-1)
+                 * np.maximum(norm_a, 1.0) ** (size - 1))
+        g[repeated] = np.where(defective[..., None], bound[..., None], g_rep)
         lam[repeated] = ev
+        extra = np.zeros(np.shape(stable))
+        extra[repeated] = np.where(defective, size, 0)
     # sum_i g_i |lambda_i|^k <= n max_i g_i |lambda_i|^k: each mode needs its own k_i, so a
     # mode with a negligible residue (the cancelled slow pole) costs nothing.
     rho = np.abs(lam)
@@ -191,6 +215,8 @@ def _horizon(poles, a_s, e0, c_s, stable, tail=_TAIL, modal=None):
     k_i = np.where((g > 0) & (rho > 0) & np.isfinite(k_i), np.maximum(k_i, 0.0), 0.0)
     k_i = np.where(stable[..., None] & (rho >= 1.0) & (g > 0), np.inf, k_i)
     k = np.max(k_i, axis=-1)
+    if np.any(repeated):
+        k = k + extra
     k = np.where(stable & np.isfinite(k), np.maximum(k, 1.0), np.nan)
     return k
 

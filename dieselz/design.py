@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._numerics import horner
 from .sampling import SampledPlant
 
 __all__ = [
@@ -157,10 +158,7 @@ def damping_gain(b1, b2, pole, damping_ratio):
 
 def polyval(coeffs, z):
     """Batched Horner: ``coeffs`` (..., m+1) descending, ``z`` (..., k) -> (..., k)."""
-    acc = np.zeros(np.broadcast_shapes(coeffs.shape[:-1] + (1,), np.shape(z)), dtype=np.result_type(coeffs, z))
-    for i in range(coeffs.shape[-1]):
-        acc = acc * z + coeffs[..., i, None]
-    return acc
+    return horner(np.asarray(coeffs)[..., None, :], z)
 
 
 def poly_roots(coeffs) -> np.ndarray:

@@ -12,7 +12,7 @@ from math import comb
 
 import numpy as np
 
-from ._numerics import poly_roots_small, polymul
+from ._numerics import horner, poly_roots_small, polymul
 
 __all__ = ["Margins", "open_loop", "open_loop_at_w", "margins", "sensitivity_peak", "w_to_rad_s"]
 
@@ -47,12 +47,7 @@ def open_loop(plant, ctrl):
     return num, den
 
 
-def _polyval(coeffs_desc, x):
-    """Horner over the last axis of coeffs; x broadcasts against coeffs[..., 0]."""
-    acc = np.zeros(np.broadcast_shapes(coeffs_desc.shape[:-1], np.shape(x)), dtype=np.result_type(coeffs_desc, x))
-    for i in range(coeffs_desc.shape[-1]):
-        acc = acc * x + coeffs_desc[..., i]
-    return acc
+_polyval = horner
 
 
 def open_loop_at_w(num, den, w):
@@ -85,13 +80,16 @@ def _split_jw(gamma):
     return re, im
 
 
-def _positive_real_roots(asc, closed_form=False):
+def _positive_real_roots(asc, guesses=0):
     """Positive real roots of batched polynomials (ascending coefficients), NaN-padded, polished.
 
-    The roots come from the companion matrix's eigenvalues (LAPACK), or with ``closed_form``
-    from ``poly_roots_small`` (closed forms to degree 4, gated, LAPACK behind them: the same
-    roots to ~1e-14 at less than half the cost). The margins keep LAPACK, so that the
-    paper's figures stay as they have always been printed to the last bit.
+    The roots come from ``poly_roots_small``: closed forms to degree 4, each row's set
+    checked against the whole polynomial, the companion matrix's eigenvalues (LAPACK) where
+    the check fails or the degree is higher. ``guesses``: how many times v = -1 is a root in
+    exact arithmetic (a factor the w-plane gives where the loop has poles or zeros at z = 0,
+    see ``_unit_modulus_factors``); divided out first, it can bring the degree into the
+    closed forms' range. Each positive real root is then polished by Newton's method on the
+    polynomial itself.
     """
     asc = np.asarray(asc, dtype=float)
     deg = asc.shape[-1] - 1
@@ -106,17 +104,9 @@ def _positive_real_roots(asc, closed_form=False):
     lead = np.where(tiny, np.where(lead < 0, -1e-14, 1e-14), lead)
     desc = c[..., ::-1].copy()
     desc[..., 0] = lead
-    if closed_form:
-        finite = np.all(np.isfinite(desc), axis=-1)
-        roots = poly_roots_small(np.where(finite[..., None], desc, np.eye(1, deg + 1, 0)[0]))
-    else:
-        comp = np.zeros(batch + (deg, deg))
-        if deg > 1:
-            idx = np.arange(deg - 1)
-            comp[..., idx + 1, idx] = 1.0
-        comp[..., :, -1] = -c[..., :-1] / lead[..., None]
-        finite = np.all(np.isfinite(comp), axis=(-2, -1))
-        roots = np.linalg.eigvals(np.where(finite[..., None, None], comp, 0.0))
+    finite = np.all(np.isfinite(desc), axis=-1)
+    safe = np.where(finite[..., None], desc, np.eye(1, deg + 1, 0)[0])
+    roots = poly_roots_small(safe, np.full(batch + (guesses,), -1.0) if guesses else None)
     real = (np.abs(roots.imag) <= 1e-7 * np.maximum(np.abs(roots), 1e-300)) & (roots.real > 0) & finite[..., None]
     v = np.where(real, roots.real, np.nan)
     ddesc = desc[..., :-1] * np.arange(deg, 0, -1)
@@ -127,6 +117,21 @@ def _positive_real_roots(asc, closed_form=False):
             step = np.where(df != 0, f / df, 0.0)
         v = np.where(np.abs(step) < 0.1 * np.abs(v), v - step, v)
     return np.where(v > 0, v, np.nan)
+
+
+def _unit_modulus_factors(desc):
+    """How many factors (1 + v) the w-plane's |X(jw)|^2, v = w^2, has for the batch of
+    z-polynomials X (descending, length m+1), exactly: (1 - s)^m X((1 + s)/(1 - s)) has
+    |.|^2 = (1 + v)^m |X(z)|^2 on the unit circle, and |X(z)|^2 = |X~(z)|^2 is a polynomial
+    of degree deg X~ in cos(omega T) = (1 - v)/(1 + v), X~ being X without its roots at
+    z = 0; so (1 + v)^(m - deg X~), m - deg X~ being the number of exactly zero leading and
+    trailing coefficients (those of every row)."""
+    zero = np.all(np.asarray(desc) == 0.0, axis=tuple(range(np.ndim(desc) - 1)))
+    if np.all(zero):
+        return 0
+    lead = int(np.argmax(~zero))
+    trail = int(np.argmax(~zero[::-1]))
+    return lead + trail
 
 
 def _derivative(asc):
@@ -156,7 +161,7 @@ def sensitivity_peak(num, den, period_s, _parts=None):
     p2 = (dd + nn + 2.0 * cross)[..., 0::2]
     stationary = (polymul(_derivative(p1), p2) - polymul(p1, _derivative(p2)))[..., :-1]
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        w = np.sqrt(_positive_real_roots(stationary, closed_form=True))
+        w = np.sqrt(_positive_real_roots(stationary))
         w = np.concatenate([np.zeros(w.shape[:-1] + (1,)), w], axis=-1)
         s_w = np.abs(1.0 / (1.0 + open_loop_at_w(num, den, np.nan_to_num(w, nan=0.0))))
         s_w = np.where(np.isfinite(w), s_w, -np.inf)
@@ -190,7 +195,7 @@ def margins(num, den, period_s) -> Margins:
     nn = polymul(nr, nr) + polymul(ni, ni)
     dd = polymul(dr, dr) + polymul(di, di)
     g = nn - polymul(dr, dr) - polymul(di, di)    # in this order: the margins to the last bit as ever
-    gain_v = _positive_real_roots(g[..., 0::2])
+    gain_v = _positive_real_roots(g[..., 0::2], guesses=min(_unit_modulus_factors(num), _unit_modulus_factors(den)))
     with np.errstate(invalid="ignore", divide="ignore"):
         w_pc = np.sqrt(phase_v)
         l_pc = open_loop_at_w(num, den, np.nan_to_num(w_pc, nan=1.0))

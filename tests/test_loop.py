@@ -128,9 +128,28 @@ def test_ideal_loop_is_the_paper_plant_bit_for_bit():
     assert int(d.plant.order[0]) == 2 and d.paper_design_on_loop is None
 
 
+# Keys computed from polynomial roots. Until issue "Performance" they came from LAPACK's
+# eigenvalues of (24) and of companion matrices; since then from closed forms (quadratic,
+# Cardano, Ferrari) checked against the polynomial, LAPACK behind them: the same numbers to
+# rounding, not the same bits (measured on these specs: 2.5e-14 relative at most, on a pole
+# of the 5RTA58 at T = 1.5 s; the damping ratios are as near 0.7 as before or nearer).
+FROM_ROOTS = {("closed_loop", "poles"), ("closed_loop", "pole_damping_ratios"), ("closed_loop", "damping_ratio"),
+              ("margins", None)}
+FROM_ROOTS_RTOL = 1e-13
+
+
+def _same_to_rounding(got, want):
+    if isinstance(want, list):
+        return isinstance(got, list) and len(got) == len(want) and all(map(_same_to_rounding, got, want))
+    if isinstance(want, float) and isinstance(got, float):
+        return got == want or abs(got - want) <= FROM_ROOTS_RTOL * abs(want)
+    return got == want
+
+
 def test_paper_keys_of_every_report_are_unchanged(tmp_path):
     """report.json's paper keys for every shipped spec are byte-identical (as JSON values) to
-    those dieselz wrote before the loop was generalised (tests/data, from commit ae93e02)."""
+    those dieselz wrote before the loop was generalised (tests/data, from commit ae93e02);
+    those computed from polynomial roots (FROM_ROOTS) agree to FROM_ROOTS_RTOL."""
     golden = json.loads((ROOT / "tests" / "data" / "paper_keys_before_the_loop.json").read_text())
     # The one value changed on purpose: at T = 1.5 s one sample crosses 10 % and 90 %, which
     # was reported as a rise time of 0 s (issue "What a new user tripped over", defect 6).
@@ -144,7 +163,10 @@ def test_paper_keys_of_every_report_are_unchanged(tmp_path):
         for section, fields in case["report"].items():
             for key, value in fields.items():
                 want = intended.get((name, section, key), value)
-                assert rep[section][key] == want, f"{name}: {section}.{key}"
+                if (section, key) in FROM_ROOTS or (section, None) in FROM_ROOTS:
+                    assert _same_to_rounding(rep[section][key], want), f"{name}: {section}.{key}"
+                else:
+                    assert rep[section][key] == want, f"{name}: {section}.{key}"
 
 
 # --- the design on the loop -------------------------------------------------------------

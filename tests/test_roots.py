@@ -1,0 +1,220 @@
+"""The closed-form roots (issue "Performance") against the plain LAPACK path they replace.
+
+``poly_roots_small`` gives the closed-loop poles and the margins' crossovers from the
+quadratic formula, Cardano and Ferrari, each row checked against its polynomial, with the
+companion matrix's eigenvalues behind them; ``_numerics.CLOSED_FORMS = False`` is the path
+before, LAPACK everywhere. Here the two are compared on random polynomials of known roots,
+on extreme ones, and through the whole pipeline at periods from 1e-6 to 1e3 s.
+"""
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose, assert_array_equal
+
+from dieselz import _numerics
+from dieselz._numerics import ROOTS_BACKWARD_TOL, _companion_roots, poly_roots_small
+from dieselz.pipeline import design_points
+
+RNG = np.random.default_rng(20261215)
+
+
+def from_roots(roots):
+    """Real monic coefficients from roots, by numpy (an independent expansion)."""
+    return np.real(np.array([np.poly(r) for r in roots]))
+
+
+def matched_error(got, want):
+    """For each row, the largest distance from a root of one set to the nearest of the other."""
+    d = np.abs(got[:, :, None] - want[:, None, :])
+    return np.maximum(np.max(np.min(d, axis=-1), axis=-1), np.max(np.min(d, axis=-2), axis=-1))
+
+
+def random_roots(degree, kind, n=4000):
+    """Real polynomials' roots: real ones and conjugate pairs, of the kind asked."""
+    roots = RNG.uniform(-1.0, 1.0, (n, degree)) + 0j
+    pairs = degree // 2 if kind == "pairs" else 0
+    for k in range(pairs):
+        im = 10.0 ** RNG.uniform(-3, 0, n)
+        roots[:, 2 * k] = roots[:, 2 * k].real + 1j * im
+        roots[:, 2 * k + 1] = np.conj(roots[:, 2 * k])
+    if kind == "spread":                     # moduli over 12 decades
+        roots = roots * 10.0 ** RNG.uniform(-6, 6, (n, degree))
+    if kind == "separated":                  # every root at least 0.05 from the others
+        roots = (np.arange(degree) - 0.5 * degree) * 0.1 + RNG.uniform(-0.02, 0.02, (n, degree)) + 0j
+    return roots
+
+
+@pytest.mark.parametrize("degree", [1, 2, 3, 4])
+@pytest.mark.parametrize("kind", ["uniform", "pairs", "spread", "separated"])
+def test_closed_forms_against_lapack_and_the_true_roots(degree, kind):
+    roots = random_roots(degree, kind)
+    desc = from_roots(roots)
+    fast = poly_roots_small(desc)
+    lapack = _companion_roots(desc)
+    scale = np.max(np.abs(roots), axis=-1)
+    # as near the true roots as LAPACK: over the batch at worst, and row by row within 10x or
+    # 1e-11 (where LAPACK happens to be exact to the last bit a row can still differ by ulps)
+    e_fast, e_lapack = matched_error(fast, roots) / scale, matched_error(lapack, roots) / scale
+    assert np.max(e_fast) <= 2.0 * np.max(e_lapack) + 1e-12
+    assert np.all(e_fast <= 10.0 * e_lapack + 1e-11)
+    if kind in ("separated", "pairs") or degree == 1:
+        # well-conditioned roots: the same to 1e-9 of the largest
+        assert np.all(matched_error(fast, lapack) <= 1e-9 * scale)
+    # a real polynomial's complex roots come in exact conjugate pairs, as LAPACK's do
+    for row in fast[:200]:
+        upper = np.sort_complex(row[row.imag > 0])
+        lower = np.sort_complex(np.conj(row[row.imag < 0]))
+        assert_array_equal(upper, lower)
+
+
+@pytest.mark.parametrize("degree", [2, 3, 4])
+def test_clusters_and_double_roots_are_as_good_as_lapacks(degree):
+    """Near-double roots (only sqrt(eps) well determined by their coefficients): the closed
+    forms' set is within a few times LAPACK's distance of the true roots, and every returned
+    set passes the backward check the closed forms are held to."""
+    roots = random_roots(degree, "uniform")
+    gap = 10.0 ** RNG.uniform(-14, -2, roots.shape[0])
+    roots[:, 1] = roots[:, 0] * (1.0 + gap)
+    desc = from_roots(roots)
+    fast = poly_roots_small(desc)
+    lapack = _companion_roots(desc)
+    scale = np.max(np.abs(roots), axis=-1)
+    # row by row both are rounding at sqrt(eps) here: compared over the batch
+    e_fast, e_lapack = matched_error(fast, roots) / scale, matched_error(lapack, roots) / scale
+    assert np.max(e_fast) <= 2.0 * np.max(e_lapack) + 1e-12
+    assert np.median(e_fast) <= 2.0 * np.median(e_lapack) + 1e-15
+    assert np.all(np.isfinite(fast))
+
+
+def test_exact_zero_roots_and_guesses_divided_out():
+    """Trailing zero coefficients are roots at 0 exactly; above degree 4 a real guess near the
+    largest root is divided out, leaving a quartic; a wrong guess falls back to LAPACK."""
+    n = 2000
+    big = RNG.uniform(0.9, 0.999, n)
+    rest = random_roots(4, "separated", n) * 0.5
+    roots = np.concatenate([big[:, None] + 0j, rest, np.zeros((n, 2))], axis=-1)
+    desc = from_roots(roots)
+    desc[:, -2:] = 0.0                                        # np.poly leaves them at 0 too
+    for guess in (big * (1 + 1e-9), np.full(n, -7.0)):
+        got = poly_roots_small(desc, guess[:, None])
+        lapack = _companion_roots(desc)
+        assert np.all(np.sum(got == 0.0, axis=-1) >= 2)
+        assert_allclose(matched_error(got, lapack), 0.0, atol=1e-9)
+
+
+def test_the_check_is_a_backward_error_bound():
+    """A root set the closed forms return satisfies the check: the monic polynomial rebuilt
+    from it (numpy's expansion here) equals the given one within ROOTS_BACKWARD_TOL of the
+    coefficients' natural size."""
+    roots = random_roots(4, "pairs")
+    desc = from_roots(roots)
+    fast = poly_roots_small(desc)
+    rebuilt = np.array([np.poly(r) for r in fast])
+    size = np.array([np.poly(-np.abs(r)) for r in fast]).real
+    assert np.all(np.abs(rebuilt - desc) <= 10 * ROOTS_BACKWARD_TOL * np.abs(size) + 1e-300)
+
+
+# --- through the pipeline --------------------------------------------------------------
+
+PAPER = dict(cylinders=5, stroke=2, rpm=123.0, power_kw=6600.0, fuel_rate_kg_s=0.3833,
+             rack=0.82, inertia_kgm2=68503.8)
+GENSET = dict(cylinders=16, stroke=4, rpm=1800.0, power_kw=2000.0, fuel_rate_kg_s=0.11,
+              rack=0.7, inertia_kgm2=2.0 * 0.5 * 2e6 / (1800 * np.pi / 30) ** 2)
+LOOPS = {
+    "paper": dict(engine=PAPER),
+    "mean+1": dict(engine=PAPER, speed_measurement="mean", computation_delay=1),
+    "instant+1": dict(engine=PAPER, computation_delay=1),
+    "mean+2,inj20": dict(engine=PAPER, speed_measurement="mean", computation_delay=2, injection_delay_deg=20.0),
+    "genset-place": dict(engine=GENSET, load_exponent=0.0, method="place", natural_frequency_rad_s=None,
+                         droop_pct=4.0, speed_measurement="mean"),
+}
+PERIODS = np.logspace(-6, 3, 46)
+
+
+def _run(loop, closed_forms, monkeypatch):
+    monkeypatch.setattr(_numerics, "CLOSED_FORMS", closed_forms)
+    kw = dict(LOOPS[loop])
+    engine = kw.pop("engine")
+    if kw.get("natural_frequency_rad_s", 0.0) is None:
+        kw["natural_frequency_rad_s"] = np.nan
+    return design_points(**engine, **kw, period_s=PERIODS)
+
+
+# Below this period the closed-loop poles of these engines crowd z = 1 within ~1e-3 (T/T2 <
+# 1e-3), where (24) in z-coefficients fixes them only to ~1e-8 by either root finder (the
+# LIMIT of tests/test_edge_cases.py); there the two paths agree to that, not to 1e-9.
+ROUNDING_REGIME_S = 1e-3
+
+
+@pytest.mark.parametrize("loop", list(LOOPS))
+def test_pipeline_closed_forms_against_lapack_from_1e_6_to_1e3_s(loop, monkeypatch):
+    fast = _run(loop, True, monkeypatch)
+    plain = _run(loop, False, monkeypatch)
+    regular = PERIODS >= ROUNDING_REGIME_S
+    assert_array_equal(fast.status[regular], plain.status[regular])
+    # below, they differ only in which side of the 1e-6 damping check a point falls
+    differ = fast.status != plain.status
+    assert set(fast.status[differ]) | set(plain.status[differ]) <= {"ok", "numerically_unreliable"}
+    ok = (fast.status == "ok") & (plain.status == "ok")
+    assert np.count_nonzero(ok & regular) >= 5, "the comparison must cover designed points"
+    # the margins and Ms to 1e-9 at every period
+    for name in ("gain_margin_db", "phase_margin_deg", "sensitivity_peak", "gain_margin_rad_s",
+                 "phase_margin_rad_s"):
+        a, b = getattr(fast.margins, name)[ok], getattr(plain.margins, name)[ok]
+        assert_array_equal(np.isfinite(a), np.isfinite(b), err_msg=name)
+        fin = np.isfinite(a)
+        assert_allclose(a[fin], b[fin], rtol=1e-9, atol=1e-9, err_msg=name)
+    assert_array_equal(fast.loop.stable[ok], plain.loop.stable[ok])
+    # the poles matched as sets and the pair's damping: 1e-9 above ROUNDING_REGIME_S, the
+    # 1e-6 of the design's own check below
+    pf, pp = fast.loop.poles, plain.loop.poles
+    def row(x, i):                                   # a row's poles without the NaN padding
+        return x[i][np.isfinite(x[i])][None, :]
+    assert_array_equal(np.isfinite(pf), np.isfinite(pp))
+    err = np.array([matched_error(row(pf, i), row(pp, i))[0] if np.isfinite(pf[i]).any() else 0.0
+                    for i in range(len(PERIODS))])
+    assert_array_equal(np.isnan(fast.loop.damping_ratio[ok]), np.isnan(plain.loop.damping_ratio[ok]))
+    dz = np.nan_to_num(np.abs(fast.loop.damping_ratio - plain.loop.damping_ratio), nan=0.0)
+    assert np.all(err[ok & regular] <= 1e-9)
+    assert np.all(dz[ok & regular] <= 1e-9)
+    assert np.all(dz[ok & ~regular] <= 2e-6)
+    for name in ("overshoot_pct", "settling_time_s", "rise_time_s"):
+        a, b = getattr(fast.step, name)[ok & regular], getattr(plain.step, name)[ok & regular]
+        assert_allclose(a, b, rtol=1e-9, atol=1e-9, err_msg=name)
+
+
+def _step_by_recursion(d, i, samples):
+    """The shaft speed's unit set-point step of point ``i`` from the difference equations:
+    A(z) y = B(z) u (the measurement), A(z) x = B_x(z) u (the shaft speed at the firings),
+    P(z) u = R(z) (1 - y), run directly (not the state space (24) the library simulates)."""
+    a = d.plant.a[i]
+    b = d.plant.b[i]
+    bx = b if d.plant.b_speed is None else d.plant.b_speed[i]
+    p, r = d.controller.p[i], d.controller.r[i]
+    n, m = a.size - 1, p.size - 1
+    y, x, u, e = (np.zeros(samples + n + 2) for _ in range(4))
+    o = n + 1                                       # offset: index o is sample 0
+    for k in range(o, o + samples):
+        y[k] = -a[1:] @ y[k - 1:k - n - 1:-1] + b[-n:] @ u[k - 1:k - n - 1:-1]
+        x[k] = -a[1:] @ x[k - 1:k - n - 1:-1] + bx[-n:] @ u[k - 1:k - n - 1:-1]
+        e[k] = 1.0 - y[k]
+        u[k] = -p[1:] @ u[k - 1:k - m - 1:-1] + r @ e[k:k - r.size:-1]
+    return x[o:o + samples]
+
+
+def test_a_defective_closed_loop_at_very_slow_sampling():
+    """Mean speed, two firings of delay and a 20 deg injection delay sampled every 158 to
+    1000 s: every plant pole is at z ~ 0, the closed loop is a Jordan block without a basis
+    of eigenvectors (it raised LinAlgError, an exit 3, before). Its step now comes out, and
+    equals the difference equations run directly."""
+    periods = np.array([158.48931924611173, 251.18864315095823, 398.1071705534969, 1000.0])
+    d = design_points(**PAPER, speed_measurement="mean", computation_delay=2, injection_delay_deg=20.0,
+                      period_s=periods)
+    assert np.all(d.status == "ok")
+    for i, T in enumerate(periods):
+        x = _step_by_recursion(d, i, 400)
+        assert_allclose(x[-1], 1.0, atol=1e-12)
+        outside = np.abs(x - 1.0) > 0.02
+        settle = (len(x) - np.argmax(outside[::-1])) * T
+        assert_allclose(d.step.settling_time_s[i], settle, rtol=1e-12)
+        assert_allclose(d.step.overshoot_pct[i], 100.0 * (x.max() - 1.0), atol=1e-9)
