@@ -270,7 +270,7 @@ def _conjugate_pairs(roots):
     return np.where(paired, out, out.real + 0j)
 
 
-def poly_roots_small(desc, guesses=None):
+def poly_roots_small(desc, guesses=None, exact_pairs=True):
     """Roots of batched real polynomials with a nonzero leading coefficient, descending
     (..., m+1): (..., m) complex, in no particular order.
 
@@ -279,6 +279,9 @@ def poly_roots_small(desc, guesses=None):
       pole), each polished by Newton's method and divided out, while the degree is above 4.
     - Degrees 1 to 4 in closed form (quadratic formula, Cardano, Ferrari), each root
       polished by Newton steps that are kept only where they lower |f|.
+
+    ``exact_pairs``: make conjugate pairs exact and unpaired roots real (``_conjugate_pairs``),
+    as LAPACK returns them; not needed where only the real roots are read.
 
     Every row's root set is then checked against the whole polynomial: rebuilt from the
     roots, each coefficient within ROOTS_BACKWARD_TOL of its natural size. The rows that fail
@@ -314,23 +317,25 @@ def poly_roots_small(desc, guesses=None):
         raw = _closed_form(work[..., 1:], batch)
         head = np.stack(found, axis=-1) if found else np.zeros(batch + (0,), complex)
         tail = np.zeros(batch + (zeros,), complex)
-        # the closed form's roots, and the same polished; each row keeps the set whose rebuilt
-        # polynomial is nearer its own (at a cluster, polishing moves the roots along it and
-        # may split a conjugate pair)
-        best, best_err = None, None
-        for rest in (raw, _polish(work, raw)):
-            roots = np.concatenate([head, rest, tail], axis=-1)
+
+        def check(rest, rows=...):
+            roots = np.concatenate([head[rows], rest, tail[rows]], axis=-1)
             rebuilt, size = _from_roots(roots)
-            err = np.max(np.abs(rebuilt - monic) / np.where(size > 0, size, 1.0), axis=-1)
-            err = np.where(np.all(np.isfinite(roots), axis=-1), err, np.inf)
-            if best is None:
-                best, best_err = roots, err
-            else:
-                take = err <= best_err
-                best = np.where(take[..., None], roots, best)
-                best_err = np.where(take, err, best_err)
-        roots = _conjugate_pairs(best)
-        good = best_err <= ROOTS_BACKWARD_TOL
+            err = np.max(np.abs(rebuilt - monic[rows]) / np.where(size > 0, size, 1.0), axis=-1)
+            return roots, np.where(np.all(np.isfinite(roots), axis=-1), err, np.inf)
+
+        # the closed form's roots polished by a Newton step; where that set fails the check
+        # (at a cluster a step moves the roots along it and may split a conjugate pair), the
+        # closed form's own roots
+        roots, err = check(_polish(work, raw, steps=1))
+        good = err <= ROOTS_BACKWARD_TOL
+        if not np.all(good):
+            bad = np.nonzero(~good)
+            retry, retry_err = check(raw[bad], bad)
+            roots[bad] = np.where((retry_err <= err[bad])[..., None], retry, roots[bad])
+            good[bad] = retry_err <= ROOTS_BACKWARD_TOL
+        if exact_pairs:
+            roots = _conjugate_pairs(roots)
     if not np.all(good):
         bad = ~good
         roots[bad] = _companion_roots(desc[bad])

@@ -106,7 +106,7 @@ def _positive_real_roots(asc, guesses=0):
     desc[..., 0] = lead
     finite = np.all(np.isfinite(desc), axis=-1)
     safe = np.where(finite[..., None], desc, np.eye(1, deg + 1, 0)[0])
-    roots = poly_roots_small(safe, np.full(batch + (guesses,), -1.0) if guesses else None)
+    roots = poly_roots_small(safe, np.full(batch + (guesses,), -1.0) if guesses else None, exact_pairs=False)
     real = (np.abs(roots.imag) <= 1e-7 * np.maximum(np.abs(roots), 1e-300)) & (roots.real > 0) & finite[..., None]
     v = np.where(real, roots.real, np.nan)
     ddesc = desc[..., :-1] * np.arange(deg, 0, -1)
