@@ -26,7 +26,7 @@ test-deep: $(STAMP)
 	DIESELZ_DEEP=1 $(BIN)/python -m pytest -q
 
 bench: $(STAMP)
-	$(BIN)/python bench/bench_sweep.py
+	$(BIN)/python bench/bench_sweep.py $(BENCH_ARGS)
 
 clean:
 	rm -rf $(VENV) out build *.egg-info

@@ -19,8 +19,15 @@
    --no-plots, whole process.
 6. Memory: a 1,000,000-point sweep (CSV streamed to /dev/null) in a subprocess; its peak
    resident set size from getrusage(RUSAGE_CHILDREN), and its wall time.
+7. The issue "Performance"'s table, each row beside its target (medians of five or more,
+   interleaved where two sides are compared): the core on 100,000 points of the ideal and of
+   the mean + one-firing-delay loop, the 1,000,000-point CSV sweep to a file (and its ratio
+   to the python-control loop's per-point time of section 1), design with and without its
+   PNGs. With --readme the figures replace README.md's performance tables (between the
+   markers README_BEGIN and README_END).
 
-Not a test: it prints numbers. Run with .venv/bin/python bench/bench_sweep.py [--quick].
+Not a test: it prints numbers. Run with .venv/bin/python bench/bench_sweep.py [--quick] [--readme],
+or make bench [BENCH_ARGS=--readme].
 """
 
 from __future__ import annotations
@@ -123,13 +130,95 @@ def peak_rss_mib(args):
     return int(kib) / 1024.0, float(wall)
 
 
+TARGET_REPEATS = 5          # the issue's table: medians of at least five
+
+
+def issue_table(spec, results, opts):
+    """7. The issue "Performance"'s table: each row measured here (median of TARGET_REPEATS
+    at least), beside its target. Returns the rows: (what, measured text, target text, met)."""
+    n_core = 20_000 if opts.quick else 100_000
+    n_big = 100_000 if opts.quick else 1_000_000
+    reps = 3 if opts.quick else TARGET_REPEATS
+    print(f"7. the performance issue's table: medians of {reps}, {results['cores']} cores, measured side by side here")
+    core = {}
+    runs = {name: dieselz_core(s, n_core) for name, s in (("ideal", spec), ("mean+1", real_loop(spec)))}
+    times = {name: [] for name in runs}
+    for _ in range(reps):                        # interleaved
+        for name, run in runs.items():
+            times[name].append(median_time(run, 1))
+    for name in runs:
+        core[name] = 1e6 * statistics.median(times[name]) / n_core
+    rows = [(f"`design_points`, ideal 5RTA58, {n_core:,} points in-process",
+             f"{core['ideal']:.1f} µs/point ({1e6 / core['ideal']:,.0f} points/s)", "≤ 6 µs/point",
+             core["ideal"] <= 6.0),
+            ("the same on a mean-measurement + one-firing-delay loop",
+             f"{core['mean+1']:.1f} µs/point ({1e6 / core['mean+1']:,.0f} points/s)", "≤ 20 µs/point",
+             core["mean+1"] <= 20.0)]
+    with tempfile.TemporaryDirectory() as tmp:
+        out = os.path.join(tmp, "big.csv")
+        cmd = [str(DIESELZ), "sweep", str(SPEC), "--period", f"{PERIOD[0]}:{PERIOD[1]}:{n_big}", "--format", "csv",
+               "--output", out, "--quiet"]
+        med, lo, hi = process_wall(cmd, reps)
+        pc = results["pyctl_s_per_point"] * n_big
+        rows.append((f"`dieselz sweep ... --period 0.02:0.6:{n_big}` `--format csv --output FILE`, whole process",
+                     f"{med:.1f} s ({pc / med:,.0f}× the python-control loop's {results['pyctl_s_per_point'] * 1e3:.1f} ms"
+                     f" per point in this run)", "≤ 6 s, ≥ 1,000×", med <= 6.0 and pc / med >= 1000.0))
+        for extra, what, target, limit in (([], "with its four PNGs", "≤ 1.0 s", 1.0),
+                                           (["--no-plots"], "`--no-plots`", "≤ 0.2 s", 0.2)):
+            cmd = [str(DIESELZ), "design", str(SPEC), "--out", os.path.join(tmp, "d")] + extra
+            med, lo, hi = process_wall(cmd, reps)
+            rows.append((f"`dieselz design engines/5rta58.toml` {what}, whole process", f"{med:.2f} s", target,
+                         med <= limit))
+    width = max(len(r[0]) for r in rows)
+    for what, got, target, met in rows:
+        print(f"   {what:<{width}}  {got:<60} target {target:<18} {'met' if met else 'NOT MET'}")
+    return rows
+
+
+README_BEGIN = "<!-- make bench --readme: begin -->"
+README_END = "<!-- make bench --readme: end -->"
+
+
+def write_readme(rows, results):
+    """Replace README.md's text between README_BEGIN and README_END by this run's figures."""
+    readme = ROOT / "README.md"
+    text = readme.read_text(encoding="utf-8")
+    head, sep, rest = text.partition(README_BEGIN)
+    _, sep2, tail = rest.partition(README_END)
+    if not sep or not sep2:
+        raise SystemExit(f"README.md: the markers {README_BEGIN!r} and {README_END!r} are missing")
+    lines = ["", f"Measured by `make bench` on a {results['cores']}-core machine: medians of "
+             f"{TARGET_REPEATS} or more, both sides in one run.", "",
+             "| | measured | target | |", "|---|---|---|---|"]
+    lines += [f"| {what} | {got} | {target} | {'met' if met else 'not met'} |" for what, got, target, met in rows]
+    lines += ["", "| loop | points | dieselz | python-control loop | ratio |", "|---|---|---|---|---|"]
+    for name, n, rate_dz, rate_pc in results["throughput"]:
+        lines.append(f"| {name} | {n:,} | {rate_dz:,.0f} points/s ({1e6 / rate_dz:.1f} µs per point) | "
+                     f"{rate_pc:,.0f} points/s | {rate_dz / rate_pc:,.0f}× |")
+    rd, rf = results["fixed"]
+    big, rss, wall = results["rss"]
+    cores = results["cores"]
+    lines += ["",
+              f"- One governor held fixed (`--fixed`) over `--load 0.25:1.0:10000` against the same sweep "
+              f"redesigned at every point: {rf:,.0f} against {rd:,.0f} points/s, {rf / rd:.2f}×.",
+              f"- A 200,000-point CSV sweep, whole process: {results['jobs1']:.2f} s with `--jobs 1`, "
+              f"{results[f'jobs{cores}']:.2f} s with `--jobs {cores}`"
+              + (" (byte-identical files)." if results["jobs_same"] else " (the files DIFFER)."),
+              f"- The {big:,}-point sweep streamed as CSV: peak RSS {rss:.0f} MiB, {wall:.1f} s.", ""]
+    readme.write_text(head + README_BEGIN + "\n".join(lines) + README_END + tail, encoding="utf-8")
+    print(f"   README.md's performance section rewritten")
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats, and 100,000 points instead of 1,000,000")
+    parser.add_argument("--readme", action="store_true",
+                        help="also write the measured figures into README.md's performance section")
     parser.add_argument("--sample", type=int, default=100,
                         help="points of each sweep timed with python-control (default 100)")
     opts = parser.parse_args()
     repeats = 3 if opts.quick else 7
+    results = {"cores": sw.available_cores()}
     pc_repeats = 1 if opts.quick else 3
     big = 100_000 if opts.quick else 1_000_000
     spec = load_spec(SPEC)
@@ -154,6 +243,7 @@ def main():
           f"{'pyctl pts/s':>12} {'ratio':>8}")
     loops = (("ideal", spec), ("mean+1 delay", real_loop(spec)))
     per_point = {}
+    throughput = []
     for n in (100, 1_000, 10_000):
         run_pc, n_pc = pycontrol_loop(spec, n, opts.sample)
         runs = [dieselz_core(s, n) for _, s in loops]
@@ -169,8 +259,11 @@ def main():
             t_dz = statistics.median(times)
             per_point[name] = 1e6 * t_dz / n
             rate_dz = n / t_dz
+            throughput.append((name, n, rate_dz, rate_pc))
             print(f"   {name:>14} {n:>8} {t_dz:>10.4f} {rate_dz:>14,.0f} {n_pc:>9} {t_pc:>8.3f} {rate_pc:>12,.1f} "
                   f"{rate_dz / rate_pc:>7,.0f}x")
+    results["pyctl_s_per_point"] = t_pc / n_pc
+    results["throughput"] = throughput
     print(f"   (python-control per point: {1e3 * t_pc / n_pc:.2f} ms; dieselz per point at 10,000: "
           + ", ".join(f"{name} {us:.1f} us" for name, us in per_point.items()) + ")")
     stages = {}
@@ -213,6 +306,7 @@ def main():
     print(f"4. governor held fixed: --load 0.25:1.0:{n_fixed:,}, dieselz core, median of {repeats}, interleaved")
     print(f"   redesigned at each point: {rd:>10,.0f} points/s")
     print(f"   held fixed (--fixed):     {rf:>10,.0f} points/s ({rf / rd:.2f}x the design sweep; target >= 1x)")
+    results["fixed"] = (rd, rf)
     print()
 
     cores = sw.available_cores()
@@ -227,8 +321,10 @@ def main():
                    "--output", out, "--quiet", "--jobs", str(jobs)]
             med, lo, hi = process_wall(cmd, runs)
             print(f"   sweep --period ...:200000 --format csv, --jobs {jobs}: {med:.2f} s (min {lo:.2f}, max {hi:.2f})")
+            results[f"jobs{jobs}"] = med
         same = Path(outs[1]).read_bytes() == Path(outs[cores]).read_bytes()
         print(f"   the two CSV files are {'byte-identical' if same else 'DIFFERENT'}")
+        results["jobs_same"] = same
         for extra, what in (([], "with its four PNGs"), (["--no-plots"], "--no-plots")):
             cmd = [str(DIESELZ), "design", str(SPEC), "--out", os.path.join(tmp, "d")] + extra
             med, lo, hi = process_wall(cmd, max(5, runs))
@@ -240,6 +336,11 @@ def main():
     print(f"6. memory: {big:,}-point sweep, CSV streamed to /dev/null")
     print(f"   peak RSS {rss:.1f} MiB (getrusage RUSAGE_CHILDREN ru_maxrss), wall {wall:.1f} s "
           f"({big / wall:,.0f} points/s end to end)")
+    results["rss"] = (big, rss, wall)
+    print()
+    rows = issue_table(spec, results, opts)
+    if opts.readme:
+        write_readme(rows, results)
 
 
 if __name__ == "__main__":
