@@ -431,3 +431,56 @@ def test_worker_processes_write_the_same_bytes(tmp_path):
                 assert res.exit_code in (0, 1), res.output
                 outs.append((out.read_bytes(), res.exit_code, res.stderr.replace(str(out), "OUT")))
             assert outs[0] == outs[1]
+
+
+def _readme_sweeps():
+    """Every `dieselz sweep` line of the README's code blocks (continuations joined), as argv."""
+    import shlex
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "README.md").read_text(encoding="utf-8").replace("\\\n", " ")
+    lines, inside = [], False
+    for line in text.splitlines():
+        if line.startswith("```"):
+            inside = not inside
+            continue
+        if inside and line.startswith("dieselz sweep "):
+            argv = shlex.split(line.split(" #")[0])[2:]
+            expanded = []
+            for a in argv:
+                expanded += sorted(str(p) for p in root.glob(a)) if "*" in a else [a]
+            lines.append(expanded)
+    return lines
+
+
+def test_the_readmes_sweeps_in_worker_processes_are_the_same_bytes(tmp_path, monkeypatch):
+    """Every README sweep, in worker processes on 16-point chunks (so that even its small grids
+    are split among workers), writes the same CSV bytes and the same stderr as one process on
+    the usual 4,096-point chunks."""
+    from click.testing import CliRunner
+    from dieselz.cli import main
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.chdir(root)
+    examples = _readme_sweeps()
+    assert len(examples) >= 10
+    design_dir = tmp_path / "out" / "5rta58"
+    assert CliRunner().invoke(main, ["design", "engines/5rta58.toml", "--no-plots", "--out", str(design_dir)]).exit_code == 0
+    runs = 0
+    for argv in examples:
+        argv = [str(design_dir / "report.json") if a == "out/5rta58/report.json" else a for a in argv]
+        cut = [a for i, a in enumerate(argv) if a not in ("--output", "--plot", "--format")
+               and (i == 0 or argv[i - 1] not in ("--output", "--plot", "--format"))]
+        outs = []
+        for jobs, chunk in (("1", None), ("2", 16)):
+            if chunk is not None:
+                original = sw.Sweep.tasks
+                monkeypatch.setattr(sw.Sweep, "tasks", lambda self, chunk_points=0, _o=original: _o(self, 16))
+                monkeypatch.setattr(sw, "PARALLEL_MIN_POINTS", 0)
+            out = tmp_path / f"{jobs}.csv"
+            res = CliRunner().invoke(main, ["sweep", *cut, "--format", "csv", "--output", str(out), "--jobs", jobs])
+            monkeypatch.undo()
+            monkeypatch.chdir(root)
+            assert res.exit_code in (0, 1), (argv, res.output)
+            outs.append((out.read_bytes(), res.exit_code, res.stderr.replace(str(out), "OUT")))
+        assert outs[0] == outs[1], argv
+        runs += 1
+    assert runs == len(examples)
