@@ -29,6 +29,15 @@ def matched_error(got, want):
     return np.maximum(np.max(np.min(d, axis=-1), axis=-1), np.max(np.min(d, axis=-2), axis=-1))
 
 
+def solved(roots):
+    """The closed forms' and LAPACK's roots of the polynomials of ``roots``, and each one's
+    distance from those true roots relative to the largest: (fast, lapack, e_fast, e_lapack)."""
+    desc = from_roots(roots)
+    fast, lapack = poly_roots_small(desc), _companion_roots(desc)
+    scale = np.max(np.abs(roots), axis=-1)
+    return fast, lapack, matched_error(fast, roots) / scale, matched_error(lapack, roots) / scale
+
+
 def random_roots(degree, kind, n=4000):
     """Real polynomials' roots: real ones and conjugate pairs, of the kind asked."""
     roots = RNG.uniform(-1.0, 1.0, (n, degree)) + 0j
@@ -48,13 +57,10 @@ def random_roots(degree, kind, n=4000):
 @pytest.mark.parametrize("kind", ["uniform", "pairs", "spread", "separated"])
 def test_closed_forms_against_lapack_and_the_true_roots(degree, kind):
     roots = random_roots(degree, kind)
-    desc = from_roots(roots)
-    fast = poly_roots_small(desc)
-    lapack = _companion_roots(desc)
+    fast, lapack, e_fast, e_lapack = solved(roots)
     scale = np.max(np.abs(roots), axis=-1)
     # as near the true roots as LAPACK: over the batch at worst, and row by row within 10x or
     # 1e-11 (where LAPACK happens to be exact to the last bit a row can still differ by ulps)
-    e_fast, e_lapack = matched_error(fast, roots) / scale, matched_error(lapack, roots) / scale
     assert np.max(e_fast) <= 2.0 * np.max(e_lapack) + 1e-12
     assert np.all(e_fast <= 10.0 * e_lapack + 1e-11)
     if kind in ("separated", "pairs") or degree == 1:
@@ -70,23 +76,18 @@ def test_closed_forms_against_lapack_and_the_true_roots(degree, kind):
 @pytest.mark.parametrize("degree", [2, 3, 4])
 def test_clusters_and_double_roots_are_as_good_as_lapacks(degree):
     """Near-double roots (only sqrt(eps) well determined by their coefficients): the closed
-    forms' set is within a few times LAPACK's distance of the true roots, and every returned
-    set passes the backward check the closed forms are held to."""
+    forms' set is, over the batch, as near the true roots as LAPACK's (row by row both are
+    rounding at sqrt(eps) here)."""
     roots = random_roots(degree, "uniform")
     gap = 10.0 ** RNG.uniform(-14, -2, roots.shape[0])
     roots[:, 1] = roots[:, 0] * (1.0 + gap)
-    desc = from_roots(roots)
-    fast = poly_roots_small(desc)
-    lapack = _companion_roots(desc)
-    scale = np.max(np.abs(roots), axis=-1)
-    # row by row both are rounding at sqrt(eps) here: compared over the batch
-    e_fast, e_lapack = matched_error(fast, roots) / scale, matched_error(lapack, roots) / scale
+    fast, _, e_fast, e_lapack = solved(roots)
     assert np.max(e_fast) <= 2.0 * np.max(e_lapack) + 1e-12
     assert np.median(e_fast) <= 2.0 * np.median(e_lapack) + 1e-15
     assert np.all(np.isfinite(fast))
 
 
-def test_exact_zero_roots_and_guesses_divided_out():
+def test_exact_zero_roots_and_guesses_divided_out(monkeypatch):
     """Trailing zero coefficients are roots at 0 exactly; above degree 4 a real guess near the
     largest root is divided out, leaving a quartic; a wrong guess falls back to LAPACK."""
     n = 2000
@@ -95,9 +96,14 @@ def test_exact_zero_roots_and_guesses_divided_out():
     roots = np.concatenate([big[:, None] + 0j, rest, np.zeros((n, 2))], axis=-1)
     desc = from_roots(roots)
     desc[:, -2:] = 0.0                                        # np.poly leaves them at 0 too
-    for guess in (big * (1 + 1e-9), np.full(n, -7.0)):
+    lapack = _companion_roots(desc)
+    for guess, fallback_rows in ((big * (1 + 1e-9), 0), (np.full(n, -7.0), n)):
+        rows = []
+        real = _numerics._companion_roots
+        monkeypatch.setattr(_numerics, "_companion_roots", lambda d: rows.append(len(d)) or real(d))
         got = poly_roots_small(desc, guess[:, None])
-        lapack = _companion_roots(desc)
+        monkeypatch.undo()
+        assert sum(rows) == fallback_rows               # a root divided out, or LAPACK's roots
         assert np.all(np.sum(got == 0.0, axis=-1) >= 2)
         assert_allclose(matched_error(got, lapack), 0.0, atol=1e-9)
 
