@@ -82,14 +82,14 @@ print(json.dumps({{"before": before,
 
 
 def test_failed_save_leaves_no_file(paper_design, tmp_path, monkeypatch):
-    from matplotlib.figure import Figure
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from dieselz.plots import plot_bode
 
     def broken(self, fh, **kwargs):
         fh.write(PNG_SIGNATURE + b"half a picture")
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr(Figure, "savefig", broken)
+    monkeypatch.setattr(FigureCanvasAgg, "print_png", broken)      # what plots._common.save calls
     with pytest.raises(RuntimeError, match="disk full"):
         plot_bode(paper_design, tmp_path / "bode.png")
     assert os.listdir(tmp_path) == []
@@ -132,3 +132,21 @@ def test_figures_drawn_in_workers_are_the_same_bytes(tmp_path):
     assert [p.name for p in a] == [p.name for p in b]
     for p, q in zip(a, b):
         assert Path(p).read_bytes() == Path(q).read_bytes()
+
+
+def test_the_open_loop_figures_step_is_lfilters_to_the_bit():
+    """plots.design._sampled_step (a recursion here, to spare the figure scipy.signal's import)
+    against scipy.signal.lfilter on random stable plants of orders 2 to 6, bit for bit; and
+    above _LFILTER_SAMPLES it is lfilter."""
+    from scipy.signal import lfilter
+
+    from dieselz.plots import design as pd
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        order = int(rng.integers(2, 7))
+        a = np.poly(rng.uniform(-0.95, 0.999, order))
+        b = rng.normal(size=order) * 10.0 ** rng.uniform(-3, 3)
+        n = int(rng.integers(1, 600))
+        assert np.array_equal(pd._sampled_step(b, a, n), lfilter(np.concatenate([[0.0], b]), a, np.ones(n)))
+    n = pd._LFILTER_SAMPLES + 1
+    assert np.array_equal(pd._sampled_step(b, a, n), lfilter(np.concatenate([[0.0], b]), a, np.ones(n)))
