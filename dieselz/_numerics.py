@@ -172,8 +172,9 @@ def _quartic(b, c, d, e):
 # companion matrix's eigenvalues achieve; 1e-12 keeps the closed forms within ~1e3 ulps of it.
 ROOTS_BACKWARD_TOL = 1e-12
 
-# False: every root from the companion matrix's eigenvalues (LAPACK), the path before the
-# closed forms; the tests compare the two.
+# False: every root from the companion matrix's eigenvalues (LAPACK), the margins' path before
+# the closed forms (the closed-loop poles were the eigenvalues of (24) then, the same roots by
+# another matrix); the tests compare the two.
 CLOSED_FORMS = True
 
 
@@ -240,8 +241,9 @@ def _deflate(monic, root):
 def _conjugate_pairs(roots):
     """Make each complex root's partner its exact conjugate, as a real polynomial's are (and
     as LAPACK returns them): each root with Im < 0 paired with the root with Im > 0 nearest
-    its conjugate, where that one is nearer it than the real axis, both set to their mean.
-    A root without a partner is real: its imaginary part is set to 0."""
+    its conjugate, where that one is nearer it than the real axis and the choice is mutual,
+    both set to their mean. A root without a partner is taken as real: its imaginary part is
+    set to 0. ``poly_roots_small`` checks the set so made against the polynomial again.""" 
     m = roots.shape[-1]
     if m < 2:
         return roots
@@ -252,9 +254,13 @@ def _conjugate_pairs(roots):
     j = np.argmin(dist, axis=-1)
     partner = np.take_along_axis(roots, j, axis=-1)
     # a partner only where it is nearer the conjugate than the real axis is (two real roots
-    # with rounding-level imaginary parts of opposite signs are not a pair)
+    # with rounding-level imaginary parts of opposite signs are not a pair), and where the
+    # choice is mutual: the Im < 0 root nearest the partner's conjugate is this one (two
+    # roots of a near-double pair must not both take the same partner)
     near = np.take_along_axis(dist, j[..., None], axis=-1)[..., 0]
-    mutual = lower & (near < 0.5 * np.abs(roots.imag))
+    back = np.argmin(np.where(lower[..., :, None], dist, np.inf), axis=-2)   # upper j -> nearest lower
+    mutual = (lower & (near < 0.5 * np.abs(roots.imag))
+              & (np.take_along_axis(back, j, axis=-1) == np.arange(m)))
     mean = 0.5 * (np.conj(roots) + partner)                        # the Im > 0 member
     out = roots.copy()
     out = np.where(mutual, np.conj(mean), out)
@@ -274,11 +280,13 @@ def poly_roots_small(desc, guesses=None, exact_pairs=True):
     """Roots of batched real polynomials with a nonzero leading coefficient, descending
     (..., m+1): (..., m) complex, in no particular order.
 
-    - Trailing coefficients that are exactly zero in every row are roots at z = 0, exactly.
-    - Above degree 4, ``guesses`` (..., k): real approximations of roots (e.g. a cancelled
-      pole), each polished by Newton's method and divided out, while the degree is above 4.
-    - Degrees 1 to 4 in closed form (quadratic formula, Cardano, Ferrari), each root
-      polished by Newton steps that are kept only where they lower |f|.
+    - A row's trailing coefficients that are exactly zero are roots at z = 0, exactly (rows
+      with different numbers of them are solved apart, so no row depends on its batch).
+    - Above degree 4, ``guesses`` (..., k): real, nonzero approximations of roots (e.g. a
+      cancelled pole), each polished by a Newton step and divided out, while the degree is
+      above 4; rows whose guess is 0 or not finite take LAPACK.
+    - Degrees 1 to 4 in closed form (quadratic formula, Cardano, Ferrari), polished by a
+      Newton step kept only where it lowers |f|.
 
     ``exact_pairs``: make conjugate pairs exact and unpaired roots real (``_conjugate_pairs``),
     as LAPACK returns them; not needed where only the real roots are read.
@@ -286,30 +294,51 @@ def poly_roots_small(desc, guesses=None, exact_pairs=True):
     Every row's root set is then checked against the whole polynomial: rebuilt from the
     roots, each coefficient within ROOTS_BACKWARD_TOL of its natural size. The rows that fail
     (clusters the closed forms lose, guesses that were not roots), and every polynomial still
-    above degree 4, take the companion matrix's eigenvalues (LAPACK): the answer is as good
-    as that path's, at a fraction of its cost where the closed forms hold (a batched small
-    eigenvalue call costs about 1.5 us a 3x3 matrix, 2.5 us a 4x4, 8 us an 8x8).
+    above degree 4, take the companion matrix's eigenvalues (LAPACK). The check admits a
+    backward error up to ROOTS_BACKWARD_TOL, some 1e3 times what LAPACK reaches at worst; on
+    random batches the closed forms are as near the true roots as LAPACK (tests/test_roots.py),
+    at a fraction of its cost where they hold (a batched small eigenvalue call costs about
+    1.5 us a 3x3 matrix, 2.5 us a 4x4, 8 us an 8x8).
     """
     desc = np.asarray(desc, dtype=float)
     m = desc.shape[-1] - 1
     batch = desc.shape[:-1]
     if m == 0:
         return np.zeros(batch + (0,), complex)
-    if not CLOSED_FORMS:
+    if not CLOSED_FORMS or desc.size == 0:
         return _companion_roots(desc)
+    if guesses is not None:
+        guesses = np.asarray(guesses, dtype=float)
+        guesses = np.broadcast_to(guesses.reshape(guesses.shape[:-1] + (-1,)) if guesses.ndim else guesses[None],
+                                  batch + (guesses.shape[-1] if guesses.ndim else 1,))
+    # roots at z = 0: the trailing zero coefficients of each row; rows with different numbers of
+    # them are solved apart, so that a row's roots never depend on the batch it is in
+    flat = desc.reshape(-1, m + 1)
+    zero = flat[:, ::-1] == 0.0
+    zeros = np.where(np.all(zero[:, :m], axis=-1), m, np.argmin(zero[:, :m], axis=-1))
+    counts = np.unique(zeros)
+    if counts.size > 1:
+        out = np.empty((flat.shape[0], m), complex)
+        g_flat = None if guesses is None else guesses.reshape(flat.shape[0], -1)
+        for count in counts:
+            rows = np.nonzero(zeros == count)[0]
+            out[rows] = poly_roots_small(flat[rows], None if g_flat is None else g_flat[rows], exact_pairs)
+        return out.reshape(batch + (m,))
+    zeros = int(counts[0])
     with np.errstate(all="ignore"):
         monic = desc / desc[..., :1]
-        zeros = 0
-        while zeros < m and desc.size and np.all(desc[..., m - zeros] == 0.0):
-            zeros += 1
         work = monic[..., :m + 1 - zeros]
         found = []
+        usable = np.ones(batch, bool)
         if guesses is not None:
-            for k in range(np.shape(guesses)[-1]):
+            for k in range(guesses.shape[-1]):
                 if work.shape[-1] - 1 <= 4:
                     break
-                g = _polish(work, np.asarray(guesses, dtype=float)[..., k:k + 1].astype(complex))[..., 0].real
-                g = np.where(np.isfinite(g), g, 0.0)
+                g = _polish(work, guesses[..., k:k + 1].astype(complex))[..., 0].real
+                # a guess that is no number, or 0 (z = 0 is divided out above), cannot be used:
+                # those rows take LAPACK
+                usable &= np.isfinite(g) & (g != 0.0)
+                g = np.where(usable, g, 1.0)
                 found.append(g + 0j)
                 work = _deflate(work, g)
         if work.shape[-1] - 1 > 4:
@@ -318,11 +347,14 @@ def poly_roots_small(desc, guesses=None, exact_pairs=True):
         head = np.stack(found, axis=-1) if found else np.zeros(batch + (0,), complex)
         tail = np.zeros(batch + (zeros,), complex)
 
-        def check(rest, rows=...):
-            roots = np.concatenate([head[rows], rest, tail[rows]], axis=-1)
+        def error(roots, rows=...):
             rebuilt, size = _from_roots(roots)
             err = np.max(np.abs(rebuilt - monic[rows]) / np.where(size > 0, size, 1.0), axis=-1)
-            return roots, np.where(np.all(np.isfinite(roots), axis=-1), err, np.inf)
+            return np.where(np.all(np.isfinite(roots), axis=-1), err, np.inf)
+
+        def check(rest, rows=...):
+            roots = np.concatenate([head[rows], rest, tail[rows]], axis=-1)
+            return roots, error(roots, rows)
 
         # the closed form's roots polished by a Newton step; where that set fails the check
         # (at a cluster a step moves the roots along it and may split a conjugate pair), the
@@ -335,7 +367,11 @@ def poly_roots_small(desc, guesses=None, exact_pairs=True):
             roots[bad] = np.where((retry_err <= err[bad])[..., None], retry, roots[bad])
             good[bad] = retry_err <= ROOTS_BACKWARD_TOL
         if exact_pairs:
+            # the pairs made exact are checked again: a row whose set the pairing spoilt
+            # (an ambiguous near-double pair) takes LAPACK
             roots = _conjugate_pairs(roots)
+            good &= error(roots) <= ROOTS_BACKWARD_TOL
+        good &= usable
     if not np.all(good):
         bad = ~good
         roots[bad] = _companion_roots(desc[bad])
@@ -344,18 +380,19 @@ def poly_roots_small(desc, guesses=None, exact_pairs=True):
 
 def horner(coeffs, x):
     """Batched Horner over the last axis of ``coeffs`` (descending); ``x`` broadcasts against
-    ``coeffs[..., 0]``. In place on one accumulator: the same operations, in the same order,
-    as acc = acc * x + c from zero (so the same bits wherever x is finite), without a new
-    array per coefficient (large temporaries cost more than the arithmetic)."""
+    ``coeffs[..., 0]``: acc = acc * x + c from the leading coefficient, the same operations in
+    the same order as from zero (so the same bits wherever x is finite). The product is not
+    taken in place: numpy's in-place complex multiply rounds a short array's elements
+    differently from a long one's (its vector loops), which would make a point's result depend
+    on the batch it is computed in."""
     coeffs = np.asarray(coeffs)
     shape = np.broadcast_shapes(coeffs.shape[:-1], np.shape(x))
-    acc = np.empty(shape, dtype=np.result_type(coeffs, x))
     if coeffs.shape[-1] == 0:
-        acc[...] = 0.0
-        return acc
+        return np.zeros(shape, dtype=np.result_type(coeffs, x))
+    acc = np.empty(shape, dtype=np.result_type(coeffs, x))
     acc[...] = coeffs[..., 0]
     for i in range(1, coeffs.shape[-1]):
-        np.multiply(acc, x, out=acc)
+        acc = acc * x
         acc += coeffs[..., i]
     return acc
 

@@ -188,24 +188,18 @@ def _horizon(poles, a_s, e0, c_s, stable, tail=_TAIL, modal=None):
     repeated = stable & ~distinct
     if np.any(repeated):
         ev, vecs = np.linalg.eig(a_s[repeated])
-        # A defective matrix (a Jordan block, e.g. every pole of a delayed loop at z = 0 when
-        # T >> T2) has no basis of eigenvectors: there each mode's residue is bounded by
-        # ||c|| ||A||^(n-1) ||e0|| (n-1 powers cover a block's k^(n-1) growth), and the
-        # horizon gets n more samples; exact where the poles are all at 0 (the response ends
-        # after n samples), conservative elsewhere.
+        # A defective matrix (a Jordan block: poles placed on one another, or every pole of a
+        # delayed loop at z = 0 when T >> T2) has no basis of eigenvectors; its rows get the
+        # bound of _defective_horizon instead of the modal one.
         sv = np.linalg.svd(vecs, compute_uv=False)
         defective = ~(sv[..., -1] > 1e-12 * sv[..., 0])
         eye_c = np.eye(size, dtype=complex)
         coef = np.linalg.solve(np.where(defective[..., None, None], eye_c, vecs),
                                e0[repeated][..., None].astype(complex))[..., 0]
-        g_rep = np.abs(np.einsum("...i,...ij->...j", c_s[repeated].astype(complex), vecs) * coef)
-        norm_a = np.linalg.norm(a_s[repeated], ord=2, axis=(-2, -1))
-        bound = (np.linalg.norm(c_s[repeated], axis=-1) * np.linalg.norm(e0[repeated], axis=-1)
-                 * np.maximum(norm_a, 1.0) ** (size - 1))
-        g[repeated] = np.where(defective[..., None], bound[..., None], g_rep)
+        g[repeated] = np.abs(np.einsum("...i,...ij->...j", c_s[repeated].astype(complex), vecs) * coef)
         lam[repeated] = ev
-        extra = np.zeros(np.shape(stable))
-        extra[repeated] = np.where(defective, size, 0)
+        jordan = np.zeros(np.shape(stable), bool)
+        jordan[repeated] = defective
     # sum_i g_i |lambda_i|^k <= n max_i g_i |lambda_i|^k: each mode needs its own k_i, so a
     # mode with a negligible residue (the cancelled slow pole) costs nothing.
     rho = np.abs(lam)
@@ -215,10 +209,37 @@ def _horizon(poles, a_s, e0, c_s, stable, tail=_TAIL, modal=None):
     k_i = np.where((g > 0) & (rho > 0) & np.isfinite(k_i), np.maximum(k_i, 0.0), 0.0)
     k_i = np.where(stable[..., None] & (rho >= 1.0) & (g > 0), np.inf, k_i)
     k = np.max(k_i, axis=-1)
-    if np.any(repeated):
-        k = k + extra
+    if np.any(repeated) and np.any(jordan):
+        k[jordan] = _defective_horizon(a_s[jordan], e0[jordan], c_s[jordan], np.broadcast_to(tail, np.shape(stable))[jordan])
     k = np.where(stable & np.isfinite(k), np.maximum(k, 1.0), np.nan)
     return k
+
+
+def _defective_horizon(a, e0, c, tail, squarings=60):
+    """Samples after which |c A^k e0| < ``tail`` for every later k, for matrices without a
+    basis of eigenvectors, rigorously: A^(2^i) by repeated squaring up to the first p with
+    q = ||A^(2^p)|| < 1/2; any j < 2^p is a product of the A^(2^i), i < p, of its binary digits,
+    so ||A^j|| <= M = prod_{i<p} max(1, ||A^(2^i)||), and for k = m 2^p + j,
+    |c A^k e0| <= ||c|| ||e0|| M q^m. inf where 2^squarings samples do not reach q < 1/2."""
+    scale = np.linalg.norm(c, axis=-1) * np.linalg.norm(e0, axis=-1)
+    log_m = np.zeros(scale.shape)
+    power = a.copy()
+    p = np.full(scale.shape, -1)
+    log_q = np.zeros(scale.shape)
+    for i in range(squarings):
+        norm = np.linalg.norm(power, ord=2, axis=(-2, -1))
+        hit = (p < 0) & (norm < 0.5)
+        p = np.where(hit, i, p)
+        log_q = np.where(hit, np.log(np.maximum(norm, 1e-300)), log_q)
+        going = p < 0
+        if not np.any(going):
+            break
+        log_m = np.where(going, log_m + np.log(np.maximum(norm, 1.0)), log_m)
+        power = np.where(going[:, None, None], power @ power, power)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        blocks = np.ceil((np.log(np.asarray(tail, dtype=float)) - np.log(np.maximum(scale, 1e-300)) - log_m) / log_q)
+    blocks = np.where(scale > 0, np.maximum(blocks, 0.0), 0.0)
+    return np.where(p >= 0, (blocks + 1.0) * 2.0 ** p, np.inf)
 
 
 

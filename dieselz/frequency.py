@@ -12,7 +12,7 @@ from math import comb
 
 import numpy as np
 
-from ._numerics import horner, poly_roots_small, polymul
+from ._numerics import _companion_roots, horner, poly_roots_small, polymul
 
 __all__ = ["Margins", "open_loop", "open_loop_at_w", "margins", "sensitivity_peak", "w_to_rad_s"]
 
@@ -86,9 +86,9 @@ def _positive_real_roots(asc, guesses=0):
     The roots come from ``poly_roots_small``: closed forms to degree 4, each row's set
     checked against the whole polynomial, the companion matrix's eigenvalues (LAPACK) where
     the check fails or the degree is higher. ``guesses``: how many times v = -1 is a root in
-    exact arithmetic (a factor the w-plane gives where the loop has poles or zeros at z = 0,
-    see ``_unit_modulus_factors``); divided out first, it can bring the degree into the
-    closed forms' range. Each positive real root is then polished by Newton's method on the
+    exact arithmetic, for each row (a factor the w-plane gives where the loop has poles or
+    zeros at z = 0, see ``_unit_modulus_factors``); divided out first, it can bring the degree
+    into the closed forms' range. Each positive real root is then polished by Newton's method on the
     polynomial itself.
     """
     asc = np.asarray(asc, dtype=float)
@@ -106,7 +106,21 @@ def _positive_real_roots(asc, guesses=0):
     desc[..., 0] = lead
     finite = np.all(np.isfinite(desc), axis=-1)
     safe = np.where(finite[..., None], desc, np.eye(1, deg + 1, 0)[0])
-    roots = poly_roots_small(safe, np.full(batch + (guesses,), -1.0) if guesses else None, exact_pairs=False)
+    counts = np.broadcast_to(np.asarray(guesses, dtype=int), batch)
+    roots = np.empty(batch + (deg,), complex)
+    for count in np.unique(counts):                # rows apart by their factor count
+        rows = counts == count
+        roots[rows] = poly_roots_small(safe[rows], np.full((np.count_nonzero(rows), count), -1.0) if count else None,
+                                       exact_pairs=False)
+    # Roots with Re > 0 and a small imaginary part: a double (or near-double) positive root,
+    # a crossover where the curve is tangent. LAPACK resolves such a pair to |Im| ~ sqrt(eps),
+    # below the 1e-7 taken as real; the closed forms, held to a looser check, may leave up to
+    # ~1e-6, so those rows take LAPACK's roots, and the decision is the one it always made.
+    with np.errstate(invalid="ignore"):
+        rel = np.abs(roots.imag) / np.maximum(np.abs(roots), 1e-300)
+        unsure = np.any((roots.real > 0) & (rel > 1e-7) & (rel <= 1e-3), axis=-1) & finite
+    if np.any(unsure):
+        roots[unsure] = _companion_roots(safe[unsure])
     real = (np.abs(roots.imag) <= 1e-7 * np.maximum(np.abs(roots), 1e-300)) & (roots.real > 0) & finite[..., None]
     v = np.where(real, roots.real, np.nan)
     ddesc = desc[..., :-1] * np.arange(deg, 0, -1)
@@ -120,18 +134,17 @@ def _positive_real_roots(asc, guesses=0):
 
 
 def _unit_modulus_factors(desc):
-    """How many factors (1 + v) the w-plane's |X(jw)|^2, v = w^2, has for the batch of
-    z-polynomials X (descending, length m+1), exactly: (1 - s)^m X((1 + s)/(1 - s)) has
-    |.|^2 = (1 + v)^m |X(z)|^2 on the unit circle, and |X(z)|^2 = |X~(z)|^2 is a polynomial
-    of degree deg X~ in cos(omega T) = (1 - v)/(1 + v), X~ being X without its roots at
-    z = 0; so (1 + v)^(m - deg X~), m - deg X~ being the number of exactly zero leading and
-    trailing coefficients (those of every row)."""
-    zero = np.all(np.asarray(desc) == 0.0, axis=tuple(range(np.ndim(desc) - 1)))
-    if np.all(zero):
-        return 0
-    lead = int(np.argmax(~zero))
-    trail = int(np.argmax(~zero[::-1]))
-    return lead + trail
+    """How many factors (1 + v) the w-plane's |X(jw)|^2, v = w^2, has, for each row of the
+    batch of z-polynomials X (descending, length m+1), exactly: (1 - s)^m X((1 + s)/(1 - s))
+    has |.|^2 = (1 + v)^m |X(z)|^2 on the unit circle, and |X(z)|^2 = |X~(z)|^2 is a
+    polynomial of degree deg X~ in cos(omega T) = (1 - v)/(1 + v), X~ being X without its
+    roots at z = 0; so (1 + v)^(m - deg X~), m - deg X~ being the number of exactly zero
+    leading and trailing coefficients of the row (0 for a row of zeros)."""
+    zero = np.asarray(desc) == 0.0
+    m1 = zero.shape[-1]
+    lead = np.argmin(zero, axis=-1)
+    trail = np.argmin(zero[..., ::-1], axis=-1)
+    return np.where(np.all(zero, axis=-1), 0, np.minimum(lead + trail, m1 - 1))
 
 
 def _derivative(asc):
@@ -195,7 +208,7 @@ def margins(num, den, period_s) -> Margins:
     nn = polymul(nr, nr) + polymul(ni, ni)
     dd = polymul(dr, dr) + polymul(di, di)
     g = nn - polymul(dr, dr) - polymul(di, di)    # in this order: the margins to the last bit as ever
-    gain_v = _positive_real_roots(g[..., 0::2], guesses=min(_unit_modulus_factors(num), _unit_modulus_factors(den)))
+    gain_v = _positive_real_roots(g[..., 0::2], guesses=np.minimum(_unit_modulus_factors(num), _unit_modulus_factors(den)))
     with np.errstate(invalid="ignore", divide="ignore"):
         w_pc = np.sqrt(phase_v)
         l_pc = open_loop_at_w(num, den, np.nan_to_num(w_pc, nan=1.0))

@@ -224,3 +224,81 @@ def test_a_defective_closed_loop_at_very_slow_sampling():
         settle = (len(x) - np.argmax(outside[::-1])) * T
         assert_allclose(d.step.settling_time_s[i], settle, rtol=1e-12)
         assert_allclose(d.step.overshoot_pct[i], 100.0 * (x.max() - 1.0), atol=1e-9)
+
+
+# --- from an independent review ----------------------------------------------------------
+
+def test_a_near_double_complex_pair_is_never_spoilt_by_the_pairing():
+    """Two complex pairs almost on one another: the pairing must not give two roots the same
+    partner (which turned a genuine complex root real). Every returned set, with its pairs made
+    exact, still rebuilds its polynomial."""
+    d = np.array([[1.0, -0.8674608244138244, 0.3637181159124025, -0.07616134517025853, 0.007708492793473549]])
+    got = poly_roots_small(d)
+    assert np.count_nonzero(got.imag > 0) == 2 and np.count_nonzero(got.imag < 0) == 2
+    n = 20000
+    pair = RNG.uniform(-0.9, 0.9, n) + 1j * RNG.uniform(0.05, 0.9, n)
+    other = pair * (1.0 + 10.0 ** RNG.uniform(-12, -5, n) * np.exp(2j * np.pi * RNG.uniform(size=n)))
+    roots = np.stack([pair, np.conj(pair), other, np.conj(other)], axis=-1)
+    for desc in (from_roots(roots), from_roots(np.concatenate([roots, np.full((n, 1), 0.999 + 0j)], axis=-1))):
+        guesses = None if desc.shape[-1] == 5 else np.full((n, 1), 0.999)
+        got = poly_roots_small(desc, guesses)
+        rebuilt = np.array([np.poly(r) for r in got]).real
+        size = np.array([np.poly(-np.abs(r)) for r in got]).real
+        assert np.all(np.abs(rebuilt - desc) <= 10 * ROOTS_BACKWARD_TOL * np.abs(size))
+        assert np.all(np.sum(got.imag > 0, axis=-1) == np.sum(got.imag < 0, axis=-1))
+
+
+def test_a_tangent_crossover_is_found_as_lapack_finds_it():
+    """A near-double positive root (a crossover where the curve is tangent) that the closed
+    forms split into a pair just off the real axis: those rows take LAPACK's roots."""
+    from dieselz.frequency import _positive_real_roots
+    a = np.array([[-7.668860264013184e-05, 0.004764751715292837, -0.07497622925297044, 0.02992137582434303]])
+    fast = _positive_real_roots(a)
+    _numerics.CLOSED_FORMS = False
+    try:
+        plain = _positive_real_roots(a)
+    finally:
+        _numerics.CLOSED_FORMS = True
+    assert_array_equal(np.sort(fast), np.sort(plain))
+    assert np.count_nonzero(np.isfinite(fast)) == 3
+
+
+def test_each_point_equals_itself_designed_alone_on_delayed_loops():
+    """A row's gain and poles do not depend on the batch it is in, to the last bit: the gain
+    search along the contour, and the roots (z = 0 stripped per row: at T >~ 700 s the plant
+    poles are 0 exactly in some rows only), from 1 ms to 1000 s. The margins agree to 1e-13:
+    numpy's complex arithmetic rounds a short array's elements differently from a long one's
+    (its vector loops) in the last bit, as it did before the closed forms (measured on the same
+    batches at commit a0c051f: 11 margins differing in the last bits)."""
+    periods = np.geomspace(1e-3, 1e3, 40)
+    for kw in (dict(speed_measurement="mean", computation_delay=2), dict(injection_delay_deg=20.0)):
+        batch = design_points(**PAPER, **kw, period_s=periods)
+        for i, T in enumerate(periods):
+            one = design_points(**PAPER, **kw, period_s=T)
+            where = f"{kw} T = {T}"
+            assert_array_equal(batch.controller.gain[i], one.controller.gain[0], err_msg=where)
+            poles, alone = batch.loop.poles[i], one.loop.poles[0]
+            assert_array_equal(poles[np.isfinite(poles)], alone[np.isfinite(alone)], err_msg=where)
+            assert_array_equal(batch.status[i], one.status[0], err_msg=where)
+            for name in ("gain_margin_db", "phase_margin_deg", "sensitivity_peak"):
+                assert_allclose(getattr(batch.margins, name)[i], getattr(one.margins, name)[0], rtol=1e-13,
+                                err_msg=f"{where} {name}")
+
+
+def test_the_horizon_of_a_jordan_block_is_a_true_bound():
+    """(z - 0.99)^2 as a companion matrix (no basis of eigenvectors): the step is simulated at
+    least until |c A^k e0| has fallen below the tail for good (found here by running it)."""
+    from dieselz.closedloop import _TAIL, _horizon
+    for rho, n in ((0.99, 2), (0.9, 3), (0.5, 4), (0.0, 3)):
+        coeffs = np.poly(np.full(n, rho))
+        a = np.zeros((1, n, n))
+        a[0, :-1, 1:] = np.eye(n - 1)
+        a[0, -1] = -coeffs[:0:-1]
+        c, e0 = np.ones((1, n)), np.ones((1, n))
+        k = _horizon(np.linalg.eigvals(a), a, e0, c, np.array([True]))[0]
+        x, last = e0[0].copy(), 0
+        for i in range(40000):
+            if abs(c[0] @ x) >= _TAIL:
+                last = i
+            x = a[0] @ x
+        assert np.isfinite(k) and k >= last, (rho, n, k, last)
