@@ -11,7 +11,7 @@ from math import factorial
 
 import numpy as np
 
-__all__ = ["exp_dd1", "exp_dd", "exp_dd2", "exp_phi2", "exp_dd3", "polymul", "horner", "poly_roots_small"]
+__all__ = ["exp_dd1", "exp_dd", "exp_dd2", "exp_phi2", "exp_dd3", "polymul", "horner", "polyval", "expand_roots", "poly_roots_small"]
 
 
 def exp_dd1(a):
@@ -178,18 +178,20 @@ ROOTS_BACKWARD_TOL = 1e-12
 CLOSED_FORMS = True
 
 
-def _from_roots(roots):
-    """Monic coefficients (descending, complex) of prod (z - roots), and of prod (z + |roots|)."""
+def expand_roots(roots):
+    """Monic coefficients (descending, complex) of prod (z - roots) over the last axis."""
     batch, m = roots.shape[:-1], roots.shape[-1]
     coeffs = np.zeros(batch + (m + 1,), complex)
-    size = np.zeros(batch + (m + 1,))
     coeffs[..., 0] = 1.0
-    size[..., 0] = 1.0
-    mod = np.abs(roots)
     for i in range(m):
         coeffs[..., 1:i + 2] -= roots[..., i:i + 1] * coeffs[..., :i + 1].copy()
-        size[..., 1:i + 2] += mod[..., i:i + 1] * size[..., :i + 1].copy()
-    return coeffs, size
+    return coeffs
+
+
+def _from_roots(roots):
+    """Monic coefficients (descending, complex) of prod (z - roots), and of prod (z + |roots|)
+    (real, positive: each coefficient's natural size)."""
+    return expand_roots(roots), expand_roots(-np.abs(roots).astype(complex)).real
 
 
 def _polish(monic, roots, steps=2):
@@ -199,12 +201,12 @@ def _polish(monic, roots, steps=2):
     if m == 0:
         return roots
     deriv = monic[..., :-1] * np.arange(m, 0, -1)
-    f = _horner(monic, roots)
+    f = polyval(monic, roots)
     for _ in range(steps):
-        df = _horner(deriv, roots)
+        df = polyval(deriv, roots)
         step = np.where(df != 0, f / df, 0.0)
         trial = roots - step
-        f_trial = _horner(monic, trial)
+        f_trial = polyval(monic, trial)
         better = np.isfinite(trial) & (np.abs(f_trial) < np.abs(f))
         roots = np.where(better, trial, roots)
         f = np.where(better, f_trial, f)
@@ -397,8 +399,8 @@ def horner(coeffs, x):
     return acc
 
 
-def _horner(coeffs, z):
-    """``horner`` with ``coeffs`` (..., m+1) against ``z`` (..., k): (..., k)."""
+def polyval(coeffs, z):
+    """Batched Horner: ``coeffs`` (..., m+1) descending, ``z`` (..., k) -> (..., k)."""
     return horner(np.asarray(coeffs)[..., None, :], z)
 
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._numerics import horner
+from ._numerics import expand_roots, polyval
 from .sampling import SampledPlant
 
 __all__ = [
@@ -156,11 +156,6 @@ def damping_gain(b1, b2, pole, damping_ratio):
     return gain, z, reachable
 
 
-def polyval(coeffs, z):
-    """Batched Horner: ``coeffs`` (..., m+1) descending, ``z`` (..., k) -> (..., k)."""
-    return horner(np.asarray(coeffs)[..., None, :], z)
-
-
 def poly_roots(coeffs) -> np.ndarray:
     """Roots of batched polynomials (..., m+1), descending: (..., m) complex
     (``dieselz._numerics.poly_roots_small``: closed forms to degree 4, LAPACK beyond)."""
@@ -273,13 +268,7 @@ def contour_gain(q, b, zeta, theta_lo):
 
 def poly_from_roots(roots) -> np.ndarray:
     """Monic polynomial (descending powers) from roots (batch, m): (batch, m+1), real part."""
-    roots = np.asarray(roots, dtype=complex)
-    coeffs = np.ones(roots.shape[:-1] + (1,), dtype=complex)
-    for i in range(roots.shape[-1]):
-        shifted = np.concatenate([coeffs, np.zeros_like(coeffs[..., :1])], axis=-1)
-        lagged = np.concatenate([np.zeros_like(coeffs[..., :1]), coeffs], axis=-1)
-        coeffs = shifted - roots[..., i:i + 1] * lagged
-    return coeffs.real
+    return expand_roots(np.asarray(roots, dtype=complex)).real
 
 
 def sylvester_matrix(a, b):

@@ -47,13 +47,10 @@ def open_loop(plant, ctrl):
     return num, den
 
 
-_polyval = horner
-
-
 def open_loop_at_w(num, den, w):
     """L(jw) with z = (1 + jw)/(1 - jw); ``w`` (..., k) against num/den (..., m+1)."""
     z = (1.0 + 1j * np.asarray(w, dtype=float)) / (1.0 - 1j * np.asarray(w, dtype=float))
-    return _polyval(num[..., None, :], z) / _polyval(den[..., None, :], z)
+    return horner(num[..., None, :], z) / horner(den[..., None, :], z)
 
 
 def w_to_rad_s(w, period_s):
@@ -125,8 +122,8 @@ def _positive_real_roots(asc, guesses=0):
     v = np.where(real, roots.real, np.nan)
     ddesc = desc[..., :-1] * np.arange(deg, 0, -1)
     for _ in range(3):                          # Newton polish to full precision
-        f = _polyval(desc[..., None, :], v)
-        df = _polyval(ddesc[..., None, :], v)
+        f = horner(desc[..., None, :], v)
+        df = horner(ddesc[..., None, :], v)
         with np.errstate(invalid="ignore", divide="ignore"):
             step = np.where(df != 0, f / df, 0.0)
         v = np.where(np.abs(step) < 0.1 * np.abs(v), v - step, v)
@@ -178,8 +175,8 @@ def sensitivity_peak(num, den, period_s, _parts=None):
         w = np.concatenate([np.zeros(w.shape[:-1] + (1,)), w], axis=-1)
         s_w = np.abs(1.0 / (1.0 + open_loop_at_w(num, den, np.nan_to_num(w, nan=0.0))))
         s_w = np.where(np.isfinite(w), s_w, -np.inf)
-        d_nyq = _polyval(den, -1.0)
-        s_nyq = np.abs(d_nyq / (d_nyq + _polyval(num, -1.0)))
+        d_nyq = horner(den, -1.0)
+        s_nyq = np.abs(d_nyq / (d_nyq + horner(num, -1.0)))
         cand = np.concatenate([s_w, s_nyq[..., None]], axis=-1)
         cand_w = np.concatenate([w, np.full(w.shape[:-1] + (1,), np.inf)], axis=-1)
         cand = np.where(np.isnan(cand), -np.inf, cand)
@@ -216,7 +213,7 @@ def margins(num, den, period_s) -> Margins:
         w_pc = np.where(negative, w_pc, np.nan)
         gm_pc = np.where(negative, -20.0 * np.log10(np.abs(l_pc)), np.inf)
         # The Nyquist point z = -1 (w = inf), where L is real.
-        l_nyq = _polyval(num, -1.0) / _polyval(den, -1.0)
+        l_nyq = horner(num, -1.0) / horner(den, -1.0)
         gm_nyq = np.where(l_nyq < 0, -20.0 * np.log10(np.abs(l_nyq)), np.inf)
         cand = np.concatenate([gm_pc, gm_nyq[..., None]], axis=-1)
         cand_w = np.concatenate([w_pc, np.where(l_nyq < 0, np.inf, np.nan)[..., None]], axis=-1)
