@@ -9,6 +9,7 @@ matplotlib are imported inside the commands that need them, so `dieselz --help` 
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import sys
 import traceback
@@ -63,17 +64,15 @@ class _Group(click.Group):
             ctx.exit(130)
         except BrokenPipeError:
             # the reader went away (`| head`): stop quietly, as a filter does
-            try:
-                devnull = os.open(os.devnull, os.O_WRONLY)
-                os.dup2(devnull, sys.stdout.fileno())
-                os.close(devnull)
-            except (OSError, ValueError, AttributeError):
-                pass
+            _detach_stdout()
             ctx.exit(0)
         except DieselzError as exc:
             _err(f"dieselz: error: {exc}")
             ctx.exit(EXIT_BAD_INPUT)
         except Exception as exc:  # a bug: one line, the traceback under --debug
+            if isinstance(exc, OSError) and exc.errno in _WRITE_ERRNOS:
+                # not a bug: a full disk (or quota, or an I/O error) under stdout or a file
+                ctx.exit(_cannot_write(exc))
             if (ctx.obj or {}).get("debug") or os.environ.get("DIESELZ_DEBUG"):
                 traceback.print_exc()
             _err(f"dieselz: internal error (a bug, please report it): {type(exc).__name__}: {exc}"
@@ -673,3 +672,63 @@ def sweep_command(spec_files, period, damping, load, load_exponent, method, droo
               controller=controller, sampling=sampling, fmt=fmt, output=output, jobs=jobs,
               requires=requirements, plot=plot, quiet=quiet, columns=columns,
               stdout=sys.stdout, stderr=sys.stderr)
+
+
+def run(argv=None) -> None:
+    """The ``dieselz`` console script (and ``python -m dieselz``): ``main``, then out of the
+    process without the interpreter's teardown.
+
+    Every command has written, closed and renamed its files and joined its worker processes
+    when it returns, so all that is left at exit is freeing the objects: after a design with
+    figures, matplotlib's 70,000 of them, 0.1 s of a 1.1 s run (measured). So stdout and stderr
+    are flushed here and the process ends with ``os._exit`` and the command's exit code. A reader
+    that went away (``| head``) is quiet, as in the commands; any other failure to write stdout
+    is bad output (exit 2), where Python itself would exit 120."""
+    try:
+        main(args=argv, prog_name="dieselz")
+        code = 0
+    except SystemExit as exc:
+        code = exc.code
+    except BrokenPipeError:              # --help or --version into `| head`: click's own echo
+        _detach_stdout()
+        code = 0
+    except OSError as exc:               # ... or into a full disk
+        code = _cannot_write(exc)
+    if code is None:
+        code = 0
+    elif not isinstance(code, int):      # sys.exit("message"), as Python does it
+        print(code, file=sys.stderr)
+        code = 1
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except BrokenPipeError:
+            pass
+        except (OSError, ValueError) as exc:
+            if stream is sys.stdout:
+                code = code or _cannot_write(exc)
+    os._exit(code)
+
+
+# The errors of writing to a stream that are the machine's, not dieselz's (exit 2, not 3).
+_WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EIO}
+
+
+def _cannot_write(exc) -> int:
+    """Report a failed write of the output on stderr (if it can still be written); exit 2."""
+    try:
+        sys.stderr.write(f"dieselz: error: cannot write the output: {getattr(exc, 'strerror', None) or exc}\n")
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        pass
+    return EXIT_BAD_INPUT
+
+
+def _detach_stdout() -> None:
+    """Point stdout's descriptor at /dev/null: the reader went away, so a later flush is silent."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError):
+        pass

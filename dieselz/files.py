@@ -1,13 +1,16 @@
 """Atomic output files: write to a temporary file beside the target, then rename.
 
 A failed or interrupted run never leaves a truncated file behind, and a re-run replaces
-the old file whole.
+the old file whole. A symbolic link is followed (the file it names is replaced, the link
+stays), and a target that is not a regular file (``/dev/null``, ``/dev/stdout``, a FIFO) is
+written in place: renaming onto it would replace the device or pipe with a file.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import stat
 import tempfile
 
 __all__ = ["atomic_writer", "write_text", "write_bytes"]
@@ -20,6 +23,12 @@ os.umask(_UMASK)
 def atomic_writer(path, mode="w", encoding="utf-8", newline=None):
     """Open a temporary file in ``path``'s directory; rename it onto ``path`` on success."""
     path = os.fspath(path)
+    if os.path.exists(path) and not stat.S_ISREG(os.stat(path).st_mode):
+        kwargs = {} if "b" in mode else {"encoding": encoding, "newline": newline}
+        with open(path, mode, **kwargs) as fh:
+            yield fh
+        return
+    path = os.path.realpath(path)
     directory = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=directory)
     try:

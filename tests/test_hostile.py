@@ -240,6 +240,72 @@ def test_console_script_not_a_file(tmp_path):
     assert "Traceback" not in proc.stderr
 
 
+SPEC_5RTA58 = ROOT / "engines" / "5rta58.toml"
+
+
+@pytest.mark.parametrize("launcher", [[str(CONSOLE_SCRIPT)], [sys.executable, "-m", "dieselz"]])
+def test_console_script_exit_writes_everything(launcher, tmp_path):
+    """The console script ends with os._exit (no interpreter teardown): everything a command
+    printed still arrives, and the command's exit code is the process's."""
+    proc = subprocess.run([*launcher, "sweep", str(SPEC_5RTA58), "--period", "0.02:0.6:20000", "--format", "csv"],
+                          capture_output=True, text=True, timeout=300)
+    lines = proc.stdout.splitlines()
+    assert proc.returncode == 0 and len(lines) == 20001 and proc.stdout.endswith("\n"), proc.stderr
+    assert lines[-1].split(",")[2] == "0.6"
+    proc = subprocess.run([*launcher, "sweep", str(SPEC_5RTA58), "--period", "0.02:0.6:50",
+                           "--require", "gain_margin_db>=20"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1 and "dieselz: requirement failed" in proc.stderr
+    assert proc.stdout.count("\n") == 51
+    proc = subprocess.run([*launcher, "design", str(SPEC_5RTA58), "--out", str(tmp_path / "d")],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and proc.stdout.startswith("Sulzer 5RTA58: T = 0.10435 s")
+    assert sorted(os.listdir(tmp_path / "d")) == ["bode.png", "openloop.png", "report.json", "report.md",
+                                                   "rootlocus.png", "step.png"]
+    assert json.loads((tmp_path / "d" / "report.json").read_text())["engine"]["name"] == "Sulzer 5RTA58"
+    proc = subprocess.run([*launcher, "design", str(tmp_path / "nope.toml")], capture_output=True, text=True)
+    assert proc.returncode == 2 and "no such file" in proc.stderr and proc.stdout == ""
+
+
+@pytest.mark.skipif(not (os.path.exists("/dev/full") and not os.path.isfile("/dev/full")), reason="no /dev/full")
+@pytest.mark.parametrize("args", [["--help"], ["design", str(SPEC_5RTA58), "--no-plots", "--out", "{tmp}"],
+                                  ["sweep", str(SPEC_5RTA58), "--period", "0.02:0.6:50", "--format", "csv"]])
+def test_a_full_disk_under_stdout_is_bad_output_not_a_bug(args, tmp_path):
+    """stdout on a full device: exit 2 and one line naming it (was exit 3, 'a bug', and a
+    traceback for --help)."""
+    with open("/dev/full", "w") as full:
+        proc = subprocess.run([str(CONSOLE_SCRIPT), *[a.format(tmp=tmp_path / "d") for a in args]], stdout=full,
+                              stderr=subprocess.PIPE, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.splitlines()[-1] == "dieselz: error: cannot write the output: No space left on device"
+    assert "Traceback" not in proc.stderr and "bug" not in proc.stderr
+
+
+def test_output_onto_a_device_a_fifo_or_a_link(tmp_path):
+    """--output FILE is written through a temporary file and a rename, except where FILE is not
+    a regular file: /dev/null and a FIFO stay what they are (the rename replaced them with a
+    file, /dev/null itself for root), and a link stays a link to the file it names."""
+    import stat
+    import threading
+    args = [str(CONSOLE_SCRIPT), "sweep", str(SPEC_5RTA58), "--period", "0.02:0.6:7", "--format", "csv", "--output"]
+    expected = subprocess.run(args[:-1], capture_output=True, text=True, check=True).stdout
+    assert subprocess.run([*args, os.devnull], capture_output=True, text=True).returncode == 0
+    assert stat.S_ISCHR(os.stat(os.devnull).st_mode)
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    got = []
+    reader = threading.Thread(target=lambda: got.append(fifo.read_text()), daemon=True)
+    reader.start()
+    proc = subprocess.run([*args, str(fifo)], capture_output=True, text=True, timeout=300)
+    reader.join(timeout=60)
+    assert proc.returncode == 0 and got == [expected] and stat.S_ISFIFO(os.stat(fifo).st_mode)
+    target, link = tmp_path / "target.csv", tmp_path / "link.csv"
+    target.write_text("old\n")
+    link.symlink_to(target)
+    assert subprocess.run([*args, str(link)], capture_output=True, text=True).returncode == 0
+    assert link.is_symlink() and target.read_text() == expected
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fifo", "link.csv", "target.csv"]
+
+
 # ---------------------------------------------------------------------------- the fuzz test
 
 _REASONS = "|".join(re.escape(v) for v in REASONS.values())
