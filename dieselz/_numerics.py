@@ -75,11 +75,103 @@ def exp_dd2(a, b):
 
 
 def polymul(x, y):
-    """Product of batched polynomials: the convolution of the last axes (either power order)."""
-    out = np.zeros(np.broadcast_shapes(x.shape[:-1], y.shape[:-1]) + (x.shape[-1] + y.shape[-1] - 1,))
-    for i in range(x.shape[-1]):
-        out[..., i:i + y.shape[-1]] += x[..., i:i + 1] * y
+    """Product of batched polynomials: the convolution of the last axes (either power order).
+
+    Computed with the batch on the last, contiguous axis (the coefficients' axis first):
+    ``out[..., i:i + n] += ...`` on the usual layout runs numpy's loops over a handful of
+    strided elements per row, three times slower at 4,096 rows (measured). The same
+    operations in the same order, so the same bits; the result is C-ordered as before."""
+    batch = np.broadcast_shapes(x.shape[:-1], y.shape[:-1])
+    nx, ny = x.shape[-1], y.shape[-1]
+    xt = _batch_last(x, batch)
+    yt = _batch_last(y, batch)
+    out = np.zeros((nx + ny - 1,) + batch[::-1], dtype=np.result_type(x, y, float))
+    for i in range(nx):
+        out[i:i + ny] += xt[i] * yt
+    return np.ascontiguousarray(out.T)
+
+
+def _batch_last(x, batch):
+    """``x`` (..., m) broadcast to ``batch`` + (m,), as a C-contiguous array with its axes
+    reversed: (m,) + reversed ``batch``, the batch contiguous."""
+    return np.ascontiguousarray(np.broadcast_to(x, batch + (x.shape[-1],)).T)
+
+
+# Reductions over a short last axis (a batch of polynomials' coefficients, a point's few
+# roots). numpy reduces such an axis row by row, some 35 ns a row: np.max over (4096, 3)
+# takes 140 us where three np.maximum over its columns take 5 us (numpy 2.4, measured). These
+# do the reduction column by column: the same comparisons, so the same values (np.max and
+# np.maximum both return NaN where a NaN is met; the arg- forms keep numpy's first index,
+# a NaN first of all).
+
+def _columns(a, axes):
+    a = np.asarray(a)
+    if axes == 2:
+        a = a.reshape(a.shape[:-2] + (-1,))
+    return a
+
+
+def last_max(a, axes=1):
+    """np.max(a, axis=-1) (``axes=2``: over the last two axes), column by column."""
+    a = _columns(a, axes)
+    if a.shape[-1] == 0:
+        return np.max(a, axis=-1)             # numpy's own error (an empty reduction)
+    out = np.array(a[..., 0])
+    for k in range(1, a.shape[-1]):
+        np.maximum(out, a[..., k], out=out)
     return out
+
+
+def last_all(a, axes=1):
+    """np.all(a, axis=-1) (``axes=2``: over the last two axes), column by column."""
+    a = _columns(a, axes)
+    if a.shape[-1] == 0:
+        return np.ones(a.shape[:-1], bool)
+    out = np.array(a[..., 0], dtype=bool)
+    for k in range(1, a.shape[-1]):
+        out &= a[..., k]
+    return out
+
+
+def last_any(a, axes=1):
+    """np.any(a, axis=-1) (``axes=2``: over the last two axes), column by column."""
+    a = _columns(a, axes)
+    if a.shape[-1] == 0:
+        return np.zeros(a.shape[:-1], bool)
+    out = np.array(a[..., 0], dtype=bool)
+    for k in range(1, a.shape[-1]):
+        out |= a[..., k]
+    return out
+
+
+def _last_arg(a, better):
+    a = np.asarray(a)
+    if a.shape[-1] == 0:
+        return np.argmin(a, axis=-1)          # numpy's own error (an empty sequence)
+    best = np.array(a[..., 0])
+    idx = np.zeros(best.shape, np.intp)
+    nan = np.isnan(best) if best.dtype.kind == "f" else np.zeros(best.shape, bool)
+    for k in range(1, a.shape[-1]):
+        col = a[..., k]
+        take = better(col, best)
+        if best.dtype.kind == "f":
+            col_nan = np.isnan(col)
+            take = (take | col_nan) & ~nan
+            nan |= col_nan
+        best = np.where(take, col, best)
+        idx = np.where(take, k, idx)
+    return idx
+
+
+def last_argmin(a):
+    """np.argmin(a, axis=-1) of a real array, column by column (the first index of the
+    smallest, or of the first NaN)."""
+    return _last_arg(a, np.less)
+
+
+def last_argmax(a):
+    """np.argmax(a, axis=-1) of a real or boolean array, column by column."""
+    return _last_arg(a, np.greater)
 
 
 _INV_FACT3 = np.array([1.0 / factorial(k + 3) for k in range(_SERIES_TERMS)])
@@ -179,13 +271,15 @@ CLOSED_FORMS = True
 
 
 def expand_roots(roots):
-    """Monic coefficients (descending, complex) of prod (z - roots) over the last axis."""
+    """Monic coefficients (descending, complex) of prod (z - roots) over the last axis
+    (computed batch-last, as ``polymul``: the same bits, three times faster)."""
     batch, m = roots.shape[:-1], roots.shape[-1]
-    coeffs = np.zeros(batch + (m + 1,), complex)
-    coeffs[..., 0] = 1.0
+    rt = _batch_last(roots, batch)
+    coeffs = np.zeros((m + 1,) + batch[::-1], complex)
+    coeffs[0] = 1.0
     for i in range(m):
-        coeffs[..., 1:i + 2] -= roots[..., i:i + 1] * coeffs[..., :i + 1].copy()
-    return coeffs
+        coeffs[1:i + 2] -= rt[i] * coeffs[:i + 1].copy()
+    return np.ascontiguousarray(coeffs.T)
 
 
 def _from_roots(roots):
@@ -317,7 +411,7 @@ def poly_roots_small(desc, guesses=None, exact_pairs=True):
     # them are solved apart, so that a row's roots never depend on the batch it is in
     flat = desc.reshape(-1, m + 1)
     zero = flat[:, ::-1] == 0.0
-    zeros = np.where(np.all(zero[:, :m], axis=-1), m, np.argmin(zero[:, :m], axis=-1))
+    zeros = np.where(last_all(zero[:, :m]), m, last_argmin(zero[:, :m]))
     counts = np.unique(zeros)
     if counts.size > 1:
         out = np.empty((flat.shape[0], m), complex)
@@ -351,8 +445,8 @@ def poly_roots_small(desc, guesses=None, exact_pairs=True):
 
         def error(roots, rows=...):
             rebuilt, size = _from_roots(roots)
-            err = np.max(np.abs(rebuilt - monic[rows]) / np.where(size > 0, size, 1.0), axis=-1)
-            return np.where(np.all(np.isfinite(roots), axis=-1), err, np.inf)
+            err = last_max(np.abs(rebuilt - monic[rows]) / np.where(size > 0, size, 1.0))
+            return np.where(last_all(np.isfinite(roots)), err, np.inf)
 
         def check(rest, rows=...):
             roots = np.concatenate([head[rows], rest, tail[rows]], axis=-1)
@@ -414,6 +508,6 @@ def _companion_roots(desc):
     if m > 1:
         idx = np.arange(m - 1)
         comp[..., idx + 1, idx] = 1.0
-    finite = np.all(np.isfinite(comp), axis=(-2, -1))
+    finite = last_all(np.isfinite(comp), axes=2)
     roots = np.linalg.eigvals(np.where(finite[..., None, None], comp, 0.0)).astype(complex)
     return np.where(finite[..., None], roots, np.nan)

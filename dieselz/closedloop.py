@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._numerics import poly_roots_small, polymul
+from ._numerics import last_all, last_any, last_argmax, last_max, poly_roots_small, polymul
 from .design import Controller, damping_of
 from .sampling import SampledPlant
 
@@ -122,7 +122,7 @@ def close_loop(plant: SampledPlant, ctrl: Controller) -> ClosedLoop:
     den = polymul(p, a)
     den[..., 1:] += rb
     num = rb if (b_x is b and (t is r or np.array_equal(t, r, equal_nan=True))) else polymul(t, b_x)
-    finite = np.all(np.isfinite(a_s), axis=(-2, -1)) & np.all(np.isfinite(den), axis=-1)
+    finite = last_all(np.isfinite(a_s), axes=2) & last_all(np.isfinite(den))
     poles = np.full(batch + (size,), np.nan + 0j)
     if np.any(finite):
         # the roots of P A + R B (= the eigenvalues of (24)): closed forms to degree 4, checked
@@ -141,11 +141,11 @@ def close_loop(plant: SampledPlant, ctrl: Controller) -> ClosedLoop:
     # The dominant pair: the complex pole (Im > 0) of largest modulus.
     is_pair = poles.imag > 1e-12 * np.maximum(np.abs(poles), 1e-300)
     mod = np.where(is_pair, np.abs(poles), -1.0)
-    idx = np.argmax(mod, axis=-1)
+    idx = last_argmax(mod)
     dominant = np.take_along_axis(poles, idx[..., None], axis=-1)[..., 0]
-    has_pair = np.any(is_pair, axis=-1)
+    has_pair = last_any(is_pair)
     zeta = np.where(has_pair, damping_of(dominant), np.nan)
-    stable = finite & np.all(np.abs(np.nan_to_num(poles, nan=2.0)) < 1.0, axis=-1)
+    stable = finite & last_all(np.abs(np.nan_to_num(poles, nan=2.0)) < 1.0)
     return ClosedLoop(phi=phi, h=h, c=c, a_c=a_c, b_c=b_c, c_c=c_c, d_c=d_c,
                       a_s=a_s, b_s=b_s, c_s=c_s, d_s=d_s, num=num, den=den,
                       poles=poles, damping_ratio=zeta, stable=stable, c_speed=c_x)
@@ -162,8 +162,8 @@ def modal_system(poles, stable):
     size = poles.shape[-1]
     lam = np.where(stable[..., None], poles, 0.0).astype(complex)
     gap = np.abs(lam[..., :, None] - lam[..., None, :]) + np.eye(size)
-    scale = np.maximum(np.max(np.abs(lam), axis=-1), 1e-300)
-    distinct = stable & np.all(gap > 1e-8 * scale[..., None, None], axis=(-2, -1))
+    scale = np.maximum(last_max(np.abs(lam)), 1e-300)
+    distinct = stable & last_all(gap > 1e-8 * scale[..., None, None], axes=2)
     vander = lam[..., None, :] ** np.arange(size)[:, None]
     vander = np.where(distinct[..., None, None], vander, np.eye(size))
     return lam, distinct, vander
@@ -208,7 +208,7 @@ def _horizon(poles, a_s, e0, c_s, stable, tail=_TAIL, modal=None):
             / np.log(np.where(rho > 0, rho, 1e-300))
     k_i = np.where((g > 0) & (rho > 0) & np.isfinite(k_i), np.maximum(k_i, 0.0), 0.0)
     k_i = np.where(stable[..., None] & (rho >= 1.0) & (g > 0), np.inf, k_i)
-    k = np.max(k_i, axis=-1)
+    k = last_max(k_i)
     if np.any(repeated) and np.any(jordan):
         k[jordan] = _defective_horizon(a_s[jordan], e0[jordan], c_s[jordan], np.broadcast_to(tail, np.shape(stable))[jordan])
     k = np.where(stable & np.isfinite(k), np.maximum(k, 1.0), np.nan)

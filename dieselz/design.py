@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._numerics import expand_roots, polyval
+from ._numerics import expand_roots, last_all, last_any, last_max, polyval
 from .sampling import SampledPlant
 
 __all__ = [
@@ -161,7 +161,7 @@ def poly_roots(coeffs) -> np.ndarray:
     (``dieselz._numerics.poly_roots_small``: closed forms to degree 4, LAPACK beyond)."""
     from ._numerics import poly_roots_small
     coeffs = np.asarray(coeffs, dtype=float)
-    finite = np.all(np.isfinite(coeffs), axis=-1) & (coeffs[..., 0] != 0)
+    finite = last_all(np.isfinite(coeffs)) & (coeffs[..., 0] != 0)
     roots = poly_roots_small(np.where(finite[..., None], coeffs, np.eye(1, coeffs.shape[-1], 0)[0]))
     return np.where(finite[..., None], roots, np.nan)
 
@@ -309,10 +309,10 @@ def _solve_equilibrated(M, rhs):
     singular: smallest over largest singular value <= 1e-12.
     """
     size = M.shape[-1]
-    finite = np.all(np.isfinite(M), axis=(-2, -1)) & np.all(np.isfinite(rhs), axis=-1)
+    finite = last_all(np.isfinite(M), axes=2) & last_all(np.isfinite(rhs))
     M_safe = np.where(finite[..., None, None], M, np.eye(size))
-    col = np.max(np.abs(M_safe), axis=-2)
-    zero_col = np.any(col == 0.0, axis=-1)
+    col = last_max(np.swapaxes(np.abs(M_safe), -1, -2))
+    zero_col = last_any(col == 0.0)
     col = np.where(col == 0.0, 1.0, col)
     M_eq = M_safe / col[..., None, :]
     # sigma_min/sigma_max >= |det|/||M||_F^n (|det| = prod sigma_i <= sigma_min sigma_max^(n-1)
@@ -418,7 +418,7 @@ def design_controller(plant: SampledPlant, damping_ratio) -> Controller:
         gain, z_dom, reachable = damping_gain(b1s, b2s, z_fast, zeta)
         others = np.zeros(batch + (0,), complex)
     else:
-        degenerate = ~(np.all(np.isfinite(b), axis=-1) & np.isfinite(z_fast) & np.isfinite(z_slow)
+        degenerate = ~(last_all(np.isfinite(b)) & np.isfinite(z_fast) & np.isfinite(z_slow)
                        & (plant.dc_gain > 0.0))
         b = np.where(degenerate[..., None], np.eye(1, n, n - 1)[0], b)
         # Q(z) = (z - 1)(z - z_fast) z^(n-2): the loop's poles once the slow one is cancelled
@@ -562,7 +562,7 @@ def design_place(plant: SampledPlant, damping_ratio, natural_frequency_rad_s, dr
     zeta = np.broadcast_to(np.asarray(damping_ratio, dtype=float), batch)
     wn = np.broadcast_to(np.asarray(natural_frequency_rad_s, dtype=float), batch)
     kappa = np.broadcast_to(np.asarray(droop_rpm_per_rack, dtype=float), batch)
-    degenerate = ~(np.all(np.isfinite(b), axis=-1) & np.all(np.isfinite(a), axis=-1)
+    degenerate = ~(last_all(np.isfinite(b)) & last_all(np.isfinite(a))
                    & np.isfinite(wn) & (wn > 0) & np.isfinite(T))
     safe_wn = np.where(degenerate, 1.0, wn)
     aliased = ~degenerate & (safe_wn * T * np.sqrt(1.0 - zeta * zeta) >= np.pi)

@@ -12,7 +12,8 @@ from math import comb
 
 import numpy as np
 
-from ._numerics import _companion_roots, horner, poly_roots_small, polymul
+from ._numerics import (_companion_roots, horner, last_all, last_any, last_argmax, last_argmin, last_max,
+                        poly_roots_small, polymul)
 
 __all__ = ["Margins", "open_loop", "open_loop_at_w", "margins", "sensitivity_peak", "w_to_rad_s"]
 
@@ -93,7 +94,7 @@ def _positive_real_roots(asc, guesses=0):
     batch = asc.shape[:-1]
     if deg < 1:
         return np.full(batch + (0,), np.nan)
-    scale = np.max(np.abs(asc), axis=-1, keepdims=True)
+    scale = last_max(np.abs(asc))[..., None]
     scale = np.where(scale > 0, scale, 1.0)
     c = asc / scale
     lead = c[..., -1]
@@ -101,7 +102,7 @@ def _positive_real_roots(asc, guesses=0):
     lead = np.where(tiny, np.where(lead < 0, -1e-14, 1e-14), lead)
     desc = c[..., ::-1].copy()
     desc[..., 0] = lead
-    finite = np.all(np.isfinite(desc), axis=-1)
+    finite = last_all(np.isfinite(desc))
     safe = np.where(finite[..., None], desc, np.eye(1, deg + 1, 0)[0])
     counts = np.broadcast_to(np.asarray(guesses, dtype=int), batch)
     roots = np.empty(batch + (deg,), complex)
@@ -115,7 +116,7 @@ def _positive_real_roots(asc, guesses=0):
     # ~1e-6, so those rows take LAPACK's roots, and the decision is the one it always made.
     with np.errstate(invalid="ignore"):
         rel = np.abs(roots.imag) / np.maximum(np.abs(roots), 1e-300)
-        unsure = np.any((roots.real > 0) & (rel > 1e-7) & (rel <= 1e-3), axis=-1) & finite
+        unsure = last_any((roots.real > 0) & (rel > 1e-7) & (rel <= 1e-3)) & finite
     if np.any(unsure):
         roots[unsure] = _companion_roots(safe[unsure])
     real = (np.abs(roots.imag) <= 1e-7 * np.maximum(np.abs(roots), 1e-300)) & (roots.real > 0) & finite[..., None]
@@ -139,9 +140,9 @@ def _unit_modulus_factors(desc):
     leading and trailing coefficients of the row (0 for a row of zeros)."""
     zero = np.asarray(desc) == 0.0
     m1 = zero.shape[-1]
-    lead = np.argmin(zero, axis=-1)
-    trail = np.argmin(zero[..., ::-1], axis=-1)
-    return np.where(np.all(zero, axis=-1), 0, np.minimum(lead + trail, m1 - 1))
+    lead = last_argmin(zero)
+    trail = last_argmin(zero[..., ::-1])
+    return np.where(last_all(zero), 0, np.minimum(lead + trail, m1 - 1))
 
 
 def _derivative(asc):
@@ -180,7 +181,7 @@ def sensitivity_peak(num, den, period_s, _parts=None):
         cand = np.concatenate([s_w, s_nyq[..., None]], axis=-1)
         cand_w = np.concatenate([w, np.full(w.shape[:-1] + (1,), np.inf)], axis=-1)
         cand = np.where(np.isnan(cand), -np.inf, cand)
-        pick = np.argmax(cand, axis=-1)
+        pick = last_argmax(cand)
         ms = np.take_along_axis(cand, pick[..., None], axis=-1)[..., 0]
         ms_w = np.take_along_axis(cand_w, pick[..., None], axis=-1)[..., 0]
         bad = ~np.isfinite(ms)
@@ -217,14 +218,14 @@ def margins(num, den, period_s) -> Margins:
         gm_nyq = np.where(l_nyq < 0, -20.0 * np.log10(np.abs(l_nyq)), np.inf)
         cand = np.concatenate([gm_pc, gm_nyq[..., None]], axis=-1)
         cand_w = np.concatenate([w_pc, np.where(l_nyq < 0, np.inf, np.nan)[..., None]], axis=-1)
-        pick = np.argmin(cand, axis=-1)
+        pick = last_argmin(cand)
         gm = np.take_along_axis(cand, pick[..., None], axis=-1)[..., 0]
         gm_w = np.where(np.isfinite(gm), np.take_along_axis(cand_w, pick[..., None], axis=-1)[..., 0], np.nan)
         w_gc = np.sqrt(gain_v)
         l_gc = open_loop_at_w(num, den, np.nan_to_num(w_gc, nan=1.0))
         pm_all = np.where(np.isfinite(w_gc), 180.0 + np.degrees(np.angle(l_gc)), np.inf)
         pm_all = np.where(pm_all > 180.0, pm_all - 360.0, pm_all)
-        pick = np.argmin(pm_all, axis=-1) if pm_all.shape[-1] else np.zeros(pm_all.shape[:-1], int)
+        pick = last_argmin(pm_all) if pm_all.shape[-1] else np.zeros(pm_all.shape[:-1], int)
         if pm_all.shape[-1]:
             pm = np.take_along_axis(pm_all, pick[..., None], axis=-1)[..., 0]
             pm_w = np.where(np.isfinite(pm), np.take_along_axis(w_gc, pick[..., None], axis=-1)[..., 0], np.nan)

@@ -302,3 +302,60 @@ def test_the_horizon_of_a_jordan_block_is_a_true_bound():
                 last = i
             x = a[0] @ x
         assert np.isfinite(k) and k >= last, (rho, n, k, last)
+
+
+# ------------------------------------------------- the column-wise reductions, batch-last products
+
+_SPECIAL = np.array([0.0, -0.0, 1.0, -1.0, 2.5, 1e-300, -1e300, np.inf, -np.inf, np.nan])
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (7, 1), (5, 3), (64, 4), (3, 2, 8), (4096, 5)])
+def test_last_axis_reductions_are_numpys(shape):
+    """``_numerics.last_max / last_all / last_any / last_argmin / last_argmax`` give what
+    numpy's reductions over the last axis give (values, NaN first, first index of a tie),
+    on values drawn from ties, signed zeros, infinities and NaNs."""
+    rng = np.random.default_rng(sum(shape))
+    for _ in range(20):
+        a = rng.choice(_SPECIAL, size=shape)
+        assert_array_equal(_numerics.last_max(a), np.max(a, axis=-1))
+        assert_array_equal(_numerics.last_argmin(a), np.argmin(a, axis=-1))
+        assert_array_equal(_numerics.last_argmax(a), np.argmax(a, axis=-1))
+        mask = a > 0.5
+        assert_array_equal(_numerics.last_all(mask), np.all(mask, axis=-1))
+        assert_array_equal(_numerics.last_any(mask), np.any(mask, axis=-1))
+        assert_array_equal(_numerics.last_argmin(mask), np.argmin(mask, axis=-1))
+        assert_array_equal(_numerics.last_argmax(mask), np.argmax(mask, axis=-1))
+        if len(shape) == 3:
+            assert_array_equal(_numerics.last_all(mask, axes=2), np.all(mask, axis=(-2, -1)))
+            assert_array_equal(_numerics.last_max(a, axes=2), np.max(a, axis=(-2, -1)))
+
+
+def _polymul_row_by_row(x, y):
+    """The convolution as dieselz wrote it before the batch-last layout."""
+    out = np.zeros(np.broadcast_shapes(x.shape[:-1], y.shape[:-1]) + (x.shape[-1] + y.shape[-1] - 1,))
+    for i in range(x.shape[-1]):
+        out[..., i:i + y.shape[-1]] += x[..., i:i + 1] * y
+    return out
+
+
+@pytest.mark.parametrize("nx, ny, batch_y", [(1, 1, True), (2, 3, True), (4, 4, True), (7, 7, True), (4, 4, False),
+                                            (3, 9, True)])
+def test_polymul_and_expand_roots_batch_last_are_the_same_bits(nx, ny, batch_y):
+    """polymul and expand_roots compute with the batch on the contiguous axis: the same
+    operations in the same order as row by row, so the same bits, and np.convolve /
+    np.poly row by row to rounding; a point's row is the same in a batch of one."""
+    rng = np.random.default_rng(nx * 10 + ny)
+    x = rng.standard_normal((257, nx)) * np.exp(rng.uniform(-20, 20, (257, 1)))
+    y = rng.standard_normal((257, ny) if batch_y else (ny,))
+    got = _numerics.polymul(x, y)
+    assert got.flags.c_contiguous
+    assert_array_equal(got, _polymul_row_by_row(x, y))
+    yy = np.broadcast_to(y, (257, ny))
+    ref = np.array([np.convolve(a, b) for a, b in zip(x, yy)])
+    assert_allclose(got, ref, rtol=1e-13, atol=1e-13 * np.max(np.abs(ref)))
+    assert_array_equal(_numerics.polymul(x[100:101], yy[100:101]), got[100:101])
+    roots = rng.standard_normal((257, nx)) + 1j * rng.standard_normal((257, nx))
+    coeffs = _numerics.expand_roots(roots)
+    assert coeffs.flags.c_contiguous and coeffs.shape == (257, nx + 1)
+    assert_allclose(coeffs, np.array([np.poly(r) for r in roots]), rtol=1e-12, atol=1e-12)
+    assert_array_equal(_numerics.expand_roots(roots[5:6]), coeffs[5:6])
