@@ -271,11 +271,12 @@ CLOSED_FORMS = True
 
 
 def expand_roots(roots):
-    """Monic coefficients (descending, complex) of prod (z - roots) over the last axis
-    (computed batch-last, as ``polymul``: the same bits, three times faster)."""
+    """Monic coefficients (descending) of prod (z - roots) over the last axis: complex for
+    complex roots, real for real ones (computed batch-last, as ``polymul``: the same bits,
+    three times faster)."""
     batch, m = roots.shape[:-1], roots.shape[-1]
     rt = _batch_last(roots, batch)
-    coeffs = np.zeros((m + 1,) + batch[::-1], complex)
+    coeffs = np.zeros((m + 1,) + batch[::-1], complex if np.iscomplexobj(roots) else float)
     coeffs[0] = 1.0
     for i in range(m):
         coeffs[1:i + 2] -= rt[i] * coeffs[:i + 1].copy()
@@ -284,8 +285,9 @@ def expand_roots(roots):
 
 def _from_roots(roots):
     """Monic coefficients (descending, complex) of prod (z - roots), and of prod (z + |roots|)
-    (real, positive: each coefficient's natural size)."""
-    return expand_roots(roots), expand_roots(-np.abs(roots).astype(complex)).real
+    (real, positive: each coefficient's natural size; in real arithmetic, which gives the
+    real parts of the complex expansion exactly, at a quarter of its work)."""
+    return expand_roots(roots), expand_roots(-np.abs(roots))
 
 
 def _polish(monic, roots, steps=2):

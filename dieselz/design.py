@@ -301,8 +301,9 @@ def sylvester_matrix(a, b):
     return S, known
 
 
-def _solve_equilibrated(M, rhs):
+def _solve_equilibrated(M, rhs, solve=True):
     """Solve the batched square systems M x = rhs; flag the singular ones (x NaN there).
+    ``solve=False``: the flags only (x None), where the solution is not used.
 
     The columns are equilibrated first (the a- and b-columns of (17) differ by the plant
     gain, ~1e2 rpm per rack), so that only a genuine loss of rank, not the units, reads as
@@ -327,16 +328,19 @@ def _solve_equilibrated(M, rhs):
         sv = np.linalg.svd(M_eq[doubt], compute_uv=False)
         singular = np.where(doubt, False, singular)
         singular[doubt] = sv[..., -1] <= 1e-12 * sv[..., 0]
+    if not solve:
+        return None, singular
     y = np.linalg.solve(np.where(singular[..., None, None], np.eye(size), M_eq),
                         np.where(singular[..., None], 0.0, rhs)[..., None])[..., 0]
     return np.where(singular[..., None], np.nan, y / col), singular
 
 
-def solve_diophantine(a, b, alpha):
+def solve_diophantine(a, b, alpha, solve=True):
     """Solve (17) for P(z), R(z) given D(z) = [1, alpha_{2n-2} .. alpha_0] (descending).
 
     Returns (p, r, singular, S, rhs): p = [1, p1 .. p_{n-1}], r = [r0 .. r_{n-1}], and a mask
     of the points whose Sylvester matrix is singular (A and B share a root), where p, r are NaN.
+    ``solve=False``: S, rhs and the mask only (p, r None), for a caller that needs no solution.
     """
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
@@ -344,7 +348,9 @@ def solve_diophantine(a, b, alpha):
     S, known = sylvester_matrix(a, b)
     alpha_asc = np.asarray(alpha, dtype=float)[..., ::-1][..., : 2 * n - 1]
     rhs = alpha_asc - known
-    x, singular = _solve_equilibrated(S, rhs)
+    x, singular = _solve_equilibrated(S, rhs, solve)
+    if not solve:
+        return None, None, singular, S, rhs
     p = np.concatenate([np.ones(x.shape[:-1] + (1,)), x[..., : n - 1][..., ::-1]], axis=-1)
     r = x[..., n - 1:][..., ::-1]
     return p, r, singular, S, rhs
@@ -442,7 +448,7 @@ def design_controller(plant: SampledPlant, damping_ratio) -> Controller:
     r = np.stack([gain, -gain * z_slow], axis=-1)
     # (32): the closed-loop poles, and (17)'s matrix and right-hand side at them.
     target = np.concatenate([pair, others, z_slow[..., None] + 0j, origin], axis=-1)
-    _, _, singular, S, rhs = solve_diophantine(plant.a, b, poly_from_roots(target))
+    _, _, singular, S, rhs = solve_diophantine(plant.a, b, poly_from_roots(target), solve=False)
     status = np.full(batch, "ok", dtype="<U24")
     with np.errstate(invalid="ignore"):
         no_cancel = ~(z_slow < 1.0)       # an integrator (z = 1) or an unstable pole: nothing to cancel

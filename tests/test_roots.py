@@ -359,3 +359,23 @@ def test_polymul_and_expand_roots_batch_last_are_the_same_bits(nx, ny, batch_y):
     assert coeffs.flags.c_contiguous and coeffs.shape == (257, nx + 1)
     assert_allclose(coeffs, np.array([np.poly(r) for r in roots]), rtol=1e-12, atol=1e-12)
     assert_array_equal(_numerics.expand_roots(roots[5:6]), coeffs[5:6])
+
+
+def test_real_expansion_is_the_complex_one_real_part_and_flags_without_a_solve():
+    """expand_roots of real roots (the check's natural sizes) is the real part of the complex
+    expansion bit for bit; solve_diophantine(solve=False) (design_controller's cross-check of
+    (17), whose solution is not used) gives the same matrix, right-hand side and flags."""
+    from dieselz.design import solve_diophantine
+    rng = np.random.default_rng(7)
+    r = -np.abs(rng.standard_normal((500, 4)) * np.exp(rng.uniform(-15, 15, (500, 4))))
+    r[::17, 1] = np.nan
+    assert_array_equal(_numerics.expand_roots(r), _numerics.expand_roots(r.astype(complex)).real)
+    a = np.concatenate([np.ones((300, 1)), rng.standard_normal((300, 2))], axis=-1)
+    b = rng.standard_normal((300, 2))
+    b[::10] = a[::10, 1:] * 0.0 + np.array([1.0, -1.0]) * np.roots([1.0, *a[0, 1:]])[0].real  # some near-singular
+    d = np.concatenate([np.ones((300, 1)), rng.standard_normal((300, 3))], axis=-1)
+    full = solve_diophantine(a, b, d)
+    flags = solve_diophantine(a, b, d, solve=False)
+    assert flags[0] is None and flags[1] is None
+    for x, y in zip(full[2:], flags[2:]):
+        assert_array_equal(x, y)
