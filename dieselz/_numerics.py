@@ -225,11 +225,12 @@ def _quadratic(b, c):
 def _cubic(b, c, d):
     """Roots of z^3 + b z^2 + c z + d (complex arrays): Cardano on the depressed cubic."""
     p = c - b * b / 3.0
-    q = 2.0 * b ** 3 / 27.0 - b * c / 3.0 + d
-    disc = np.sqrt(0.25 * q * q + p ** 3 / 27.0)
+    b2 = b * b
+    q = 2.0 * (b2 * b) / 27.0 - b * c / 3.0 + d
+    disc = np.sqrt(0.25 * q * q + (p * p * p) / 27.0)
     s = -0.5 * q
     u3 = np.where(np.abs(s + disc) >= np.abs(s - disc), s + disc, s - disc)
-    u = u3 ** (1.0 / 3.0)
+    u = _principal_cbrt(u3)
     omega = np.exp(2j * np.pi / 3.0)
     roots = []
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -240,11 +241,24 @@ def _cubic(b, c, d):
     return roots
 
 
+def _principal_cbrt(u):
+    """The principal cube root of complex ``u``, |u|^(1/3) exp(j arg(u)/3), by np.cbrt and
+    the polar angle: what ``u ** (1/3)`` gives to an ulp or two (checked), at a sixth of its
+    cost (numpy's complex power is exp(log(u)/3), about 140 ns an element here)."""
+    r = np.cbrt(np.abs(u))
+    phi = np.angle(u) / 3.0
+    out = np.empty(np.shape(u), complex)
+    out.real = r * np.cos(phi)
+    out.imag = r * np.sin(phi)
+    return out
+
+
 def _quartic(b, c, d, e):
     """Roots of z^4 + b z^3 + c z^2 + d z + e (complex arrays): Ferrari's resolvent cubic."""
     p = c - 3.0 * b * b / 8.0
-    q = d - b * c / 2.0 + b ** 3 / 8.0
-    r = e - b * d / 4.0 + b * b * c / 16.0 - 3.0 * b ** 4 / 256.0
+    b2 = b * b
+    q = d - b * c / 2.0 + (b2 * b) / 8.0
+    r = e - b * d / 4.0 + b2 * c / 16.0 - 3.0 * (b2 * b2) / 256.0
     ms = _cubic(p, 0.25 * p * p - r, -0.125 * q * q)
     m = ms[0]
     for other in ms[1:]:

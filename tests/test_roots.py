@@ -379,3 +379,18 @@ def test_real_expansion_is_the_complex_one_real_part_and_flags_without_a_solve()
     assert flags[0] is None and flags[1] is None
     for x, y in zip(full[2:], flags[2:]):
         assert_array_equal(x, y)
+
+
+def test_principal_cube_root_is_numpys_power():
+    """_cubic's cube root by np.cbrt and the polar angle is u ** (1/3), the principal root
+    (arg in (-pi/3, pi/3]), on magnitudes from 1e-30 to 1e30 and on the real axis's both
+    sides: to 1e-13 of numpy's power, itself exp(log(u)/3), which loses |log u|/3 ulps, and
+    its cube u to 8 ulps."""
+    rng = np.random.default_rng(3)
+    u = (rng.standard_normal(20000) + 1j * rng.standard_normal(20000)) * np.exp(rng.uniform(-69, 69, 20000))
+    u[:8] = [0.0, -8.0, complex(-8.0, -0.0), 27.0, 1j, -1j, complex(-1e-30, 1e-300), 1e30]
+    got = _numerics._principal_cbrt(u)
+    want = u ** (1.0 / 3.0)
+    assert_allclose(got, want, rtol=1e-13, atol=0)
+    assert_allclose(got * got * got, u, rtol=8 * np.finfo(float).eps, atol=0)
+    assert np.all(np.abs(np.angle(got[u != 0])) <= np.pi / 3 + 1e-15)
