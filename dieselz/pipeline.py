@@ -192,7 +192,10 @@ def _design_stages(plant: SampledPlant, zeta, place=None, wn=None, kappa=None, m
     if np.any(unreliable):
         ctrl = replace(ctrl, status=np.where(unreliable, "numerically_unreliable", ctrl.status))
     num, den = open_loop(plant, ctrl)
-    return Evaluation(controller=ctrl, loop=loop, margins=margins(num, den, plant.period_s),
+    # the paper's design puts the controller's zero on the slow plant pole: a known factor of
+    # the Ms polynomial (frequency.sensitivity_peak); a placed design's zero cancels nothing
+    cancelled = None if place is not None and np.all(place) else ctrl.zero
+    return Evaluation(controller=ctrl, loop=loop, margins=margins(num, den, plant.period_s, cancelled),
                       step=step_metrics(loop, plant.period_s))
 
 

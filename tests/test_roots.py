@@ -394,3 +394,68 @@ def test_principal_cube_root_is_numpys_power():
     assert_allclose(got, want, rtol=1e-13, atol=0)
     assert_allclose(got * got * got, u, rtol=8 * np.finfo(float).eps, atol=0)
     assert np.all(np.abs(np.angle(got[u != 0])) <= np.pi / 3 + 1e-15)
+
+
+MORE_LOOPS = {"instant+2": dict(engine=PAPER, computation_delay=2),
+              "mean+0": dict(engine=PAPER, speed_measurement="mean")}
+
+
+@pytest.mark.parametrize("loop", [k for k in LOOPS if k != "paper"] + list(MORE_LOOPS))
+def test_sensitivity_polynomial_known_roots(loop):
+    """The roots ``frequency.sensitivity_peak`` divides out of P1' P2 - P1 P2' before solving
+    it are roots: v = -1 as many times as it counts from the factors (1 + v) of |D|^2 and
+    |D + N|^2 (found among the companion matrix's eigenvalues, which cluster around a k-fold
+    root within ~eps^(1/k)), and, for the paper's cancelling design, the double root
+    at the cancelled pole's image -((1 - z_c)/(1 + z_c))^2; the positive real roots survive
+    the deflation, and the set found so is backward stable."""
+    from dieselz import frequency as fr
+    kw = dict({**LOOPS, **MORE_LOOPS}[loop])
+    engine = kw.pop("engine")
+    if kw.get("natural_frequency_rad_s", 0.0) is None:
+        kw["natural_frequency_rad_s"] = np.nan
+    periods = np.logspace(-3.5, -2, 7) if engine is GENSET else np.logspace(-2, -0.5, 7)
+    d = design_points(**engine, **kw, period_s=periods)
+    ok = d.status == "ok"
+    assert np.count_nonzero(ok) >= 5
+    num, den = fr.open_loop(d.plant, d.controller)
+    nr, ni = fr._split_jw(fr._w_plane(num))
+    dr, di = fr._split_jw(fr._w_plane(den))
+    dd = _numerics.polymul(dr, dr) + _numerics.polymul(di, di)
+    p2 = (dd + _numerics.polymul(nr, nr) + _numerics.polymul(ni, ni)
+          + 2.0 * (_numerics.polymul(nr, dr) + _numerics.polymul(ni, di)))[..., 0::2]
+    p1 = dd[..., 0::2]
+    st = (_numerics.polymul(fr._derivative(p1), p2) - _numerics.polymul(p1, fr._derivative(p2)))[..., :-1]
+    k1, k2 = fr._unit_modulus_factors(den), fr._unit_modulus_factors(den + num)
+    mult = np.where(k1 == k2, 2 * k1, np.maximum(k1 + k2 - 1, 0))
+    cancel = str(d.controller.method[0]) == "cancel"
+    for i in np.nonzero(ok)[0]:
+        desc = st[i][::-1]
+        desc = desc[np.argmax(desc != 0):]
+        roots = _companion_roots(desc[None, :])[0]
+        # a k-fold root's eigenvalues spread ~eps^(1/k); a genuine root may lie near -1 too
+        near_minus_one = np.argsort(np.abs(roots + 1.0))
+        cluster = 1e-8 ** (1.0 / max(mult[i], 1))
+        spread = np.max(np.abs(roots[near_minus_one[:mult[i]]] + 1.0), initial=0.0)
+        assert spread <= cluster, (loop, i, roots)
+        # (at most: a rounding residue where R B's last coefficient should be 0, as in a placed
+        # design, hides a factor, which then is left to the solver; never one too many)
+        rest = roots[near_minus_one[mult[i]:]]
+        if cancel:
+            zc = d.controller.zero[i]
+            vc = -((1.0 - zc) / (1.0 + zc)) ** 2
+            near = np.abs(rest - vc) <= 1e-6 * max(1.0, abs(vc))
+            assert np.count_nonzero(near) == 2, (loop, i, rest, vc)
+            rest = rest[~near]
+        got = poly_roots_small(desc[None, :], np.full((1, int(mult[i])), -1.0) if mult[i] else None,
+                               exact_pairs=False,
+                               small_guesses=np.array([[vc, vc]]) if cancel else None)[0]
+        assert got.shape == roots.shape and np.all(np.isfinite(got))
+        # the positive real roots (the candidates for the peak, polished afterwards on the
+        # whole polynomial) to 1e-9 of the eigenvalues'; the whole set rebuilds the polynomial
+        # (np.poly) to 1e-12 of each coefficient's natural size (a backward-stable set: where
+        # -1 is 7-fold the eigenvalues themselves scatter by 1e-2 around it)
+        for r in rest[(rest.real > 0) & (np.abs(rest.imag) <= 1e-7 * np.abs(rest))]:
+            assert np.min(np.abs(got - r)) <= 1e-9 * max(1.0, abs(r)), (loop, i, r, got)
+        monic = desc / desc[0]
+        size = np.poly(-np.abs(got)).real
+        assert np.all(np.abs(np.poly(got) - monic) <= 1e-12 * size), (loop, i)
