@@ -737,15 +737,61 @@ def _cells(column: Column, values, style: str) -> list[str]:
         quote = {"json": _json_string, "csv": _csv_text, "table": str}[style]
         memo: dict[str, str] = {}           # a column holds a few distinct names
         return [memo[s] if s in memo else memo.setdefault(s, quote(s)) for s in items]
+    if column.kind != "flag" and style in ("csv", "json"):
+        values = np.ascontiguousarray(values, dtype=float)
+        cells = exact_text(values)
+        # csv: NaN empty, inf as repr writes it; json: no NaN or inf, null
+        for i in np.nonzero(np.isnan(values) if style == "csv" else ~np.isfinite(values))[0].tolist():
+            cells[i] = "" if style == "csv" else "null"
+        return cells
     floats = np.asarray(values, dtype=float).tolist()
     if column.kind == "flag":
         missing = {"csv": "", "json": "null", "table": "-"}[style]
         return [missing if v != v else ("true" if v else "false") for v in floats]
-    if style == "csv":
-        return ["" if v != v else repr(v) for v in floats]
-    if style == "json":
-        return [repr(v) if v - v == 0.0 else "null" for v in floats]
     return ["-" if v != v else f"{v:.6g}" for v in floats]
+
+
+# Exact float text, fast. repr (the shortest digits that read back as the same float) costs
+# some 450 ns a value, twice the design of a point in a CSV row of twenty; orjson writes the
+# same shortest digits at some 20 ns (it serialises numpy arrays itself). In [1e-4, 1e16) and
+# for zeros its text is repr's character for character (checked on millions of values, bit
+# patterns and the range's edges, by tests/test_sweep.py); outside it orjson writes 0.00001
+# and 1e-7 where repr writes 1e-05 and 1e-07, and cannot write NaN or inf, so those values take
+# repr. A probe at first use compares the two on values at the range's edges, and where an
+# orjson writes otherwise (or is missing) every value takes repr.
+_FAST_RANGE = (1e-4, 1e16)
+_PROBE = (1e-4, 1.0000000000000002e-4, 0.00012345678901234567, 0.1, 0.2, 0.3, 1.0 / 3.0, 2.0 / 3.0, 1.0, 1.5,
+          -2.5, 100.0, 123456.789, 1e15, 1.2345678901234567e15, 9007199254740993.0, 9999999999999998.0, 0.0, -0.0)
+_fast_writer = None
+
+
+def _orjson():
+    """orjson where it writes repr's text (the probe), else None."""
+    global _fast_writer
+    if _fast_writer is None:
+        try:
+            import orjson
+            probe = np.array(_PROBE)
+            same = orjson.dumps(probe, option=orjson.OPT_SERIALIZE_NUMPY).decode()[1:-1].split(",") \
+                == [repr(v) for v in probe.tolist()]
+            _fast_writer = orjson if same else False
+        except ImportError:                       # pragma: no cover - a declared dependency
+            _fast_writer = False
+    return _fast_writer or None
+
+
+def exact_text(values) -> list[str]:
+    """``repr`` of each float of the 1-d array ``values`` (NaN 'nan', inf 'inf'), fast."""
+    values = np.ascontiguousarray(values, dtype=np.float64)
+    fast = _orjson()
+    if fast is None or values.size == 0:
+        return [repr(v) for v in values.tolist()]
+    cells = fast.dumps(values, option=fast.OPT_SERIALIZE_NUMPY).decode()[1:-1].split(",")
+    size = np.abs(values)
+    slow = ~(((size >= _FAST_RANGE[0]) & (size < _FAST_RANGE[1])) | (values == 0.0))
+    for i in np.nonzero(slow)[0].tolist():
+        cells[i] = repr(float(values[i]))
+    return cells
 
 
 def _json_string(s: str) -> str:

@@ -484,3 +484,69 @@ def test_the_readmes_sweeps_in_worker_processes_are_the_same_bytes(tmp_path, mon
         assert outs[0] == outs[1], argv
         runs += 1
     assert runs == len(examples)
+
+
+# ------------------------------------------------------------- exact float text, fast
+
+def _float_sample(n, seed):
+    """Random bit patterns (every exponent, subnormals, both signs), random mantissas across
+    [1e-4, 1e16) where orjson's text is used, decades and their neighbours an ulp away, and
+    the special values."""
+    rng = np.random.default_rng(seed)
+    bits = rng.integers(0, 2 ** 63, size=n, dtype=np.int64) * rng.choice([1, -1], n)
+    inside = np.exp(rng.uniform(np.log(1e-4), np.log(1e16), n)) * rng.choice([1.0, -1.0], n)
+    decades = 10.0 ** np.arange(-330, 309, dtype=float)
+    with np.errstate(invalid="ignore", over="ignore"):
+        edges = np.concatenate([decades, 2.5 * decades, decades / 3.0])
+        edges = np.concatenate([edges, -edges])
+        near = np.concatenate([np.nextafter(edges, 0.0), np.nextafter(edges, np.inf)])
+    special = np.array([0.0, -0.0, np.nan, np.inf, -np.inf, 5e-324, 2.2250738585072014e-308,
+                        1.7976931348623157e308, 9007199254740993.0, 9999999999999998.0, 1e16, 1e-4])
+    return np.concatenate([bits.view(np.float64), inside, edges, near, special])
+
+
+def test_exact_text_is_repr_of_every_float():
+    """sweep.exact_text (orjson inside [1e-4, 1e16), repr outside) writes repr's text for
+    every value: 400,000 random bit patterns, 400,000 random values inside the range, every
+    decade from 1e-330 to 1e308 with its neighbours an ulp away, and the special values."""
+    values = _float_sample(400_000, 11)
+    assert sw._orjson() is not None, "orjson writes repr's text on the probe"
+    got = sw.exact_text(values)
+    want = [repr(v) for v in values.tolist()]
+    bad = [(g, w) for g, w in zip(got, want) if g != w]
+    assert not bad, bad[:5]
+    assert sw.exact_text(np.zeros(0)) == []
+
+
+def test_exact_text_falls_back_to_repr_where_orjson_writes_otherwise(monkeypatch):
+    """The probe at first use: an orjson that writes another text (here 0.1 as 1e-1, as a
+    future release might) is not used, and every value takes repr; so is a missing one."""
+    class Other:
+        OPT_SERIALIZE_NUMPY = 0
+
+        @staticmethod
+        def dumps(values, option=0):
+            return ("[" + ",".join("1e-1" if v == 0.1 else repr(v) for v in values.tolist()) + "]").encode()
+    monkeypatch.setitem(sys.modules, "orjson", Other)
+    monkeypatch.setattr(sw, "_fast_writer", None)
+    assert sw._orjson() is None
+    assert sw.exact_text(np.array([0.1, 1e-5])) == ["0.1", "1e-05"]
+    monkeypatch.setitem(sys.modules, "orjson", None)          # import orjson raises ImportError
+    monkeypatch.setattr(sw, "_fast_writer", None)
+    assert sw._orjson() is None
+    assert sw.exact_text(np.array([np.nan, 0.5])) == ["nan", "0.5"]
+
+
+@pytest.mark.parametrize("fmt", ["csv", "json"])
+def test_sweep_text_with_and_without_orjson_is_the_same(fmt, monkeypatch):
+    """A sweep's CSV and JSON (NaN, inf, small rates and large values among them) are the same
+    bytes through orjson as through repr alone."""
+    periods = ",".join(repr(float(t)) for t in [1e-4, 0.003, *np.linspace(0.02, 0.6, 40), 5.0, 100.0, 1000.0])
+    args = ["sweep", SPEC, SPEC2, "--period", periods, "--damping", "0.3,0.7,0.95",
+            "--measurement", "instant,mean", "--computation-delay", "0,1", "--format", fmt]
+    fast = CliRunner().invoke(main, args)
+    monkeypatch.setattr(sw, "_fast_writer", False)
+    plain = CliRunner().invoke(main, args)
+    assert fast.exit_code == plain.exit_code == 0, fast.output
+    assert fast.stdout == plain.stdout
+    assert "inf" in fast.stdout or "null" in fast.stdout
