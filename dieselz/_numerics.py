@@ -104,10 +104,12 @@ def _batch_last(x, batch):
 # np.maximum both return NaN where a NaN is met; the arg- forms keep numpy's first index,
 # a NaN first of all).
 
-def _columns(a, axes):
+def _columns(a, axes, logical=False):
     a = np.asarray(a)
+    if logical:
+        a = a.astype(bool, copy=False)        # np.all / np.any read truth values
     if axes == 2:
-        a = a.reshape(a.shape[:-2] + (-1,))
+        a = a.reshape(a.shape[:-2] + (a.shape[-2] * a.shape[-1],))     # (-1 fails on an empty batch)
     return a
 
 
@@ -124,7 +126,7 @@ def last_max(a, axes=1):
 
 def last_all(a, axes=1):
     """np.all(a, axis=-1) (``axes=2``: over the last two axes), column by column."""
-    a = _columns(a, axes)
+    a = _columns(a, axes, logical=True)
     if a.shape[-1] == 0:
         return np.ones(a.shape[:-1], bool)
     out = np.array(a[..., 0], dtype=bool)
@@ -135,7 +137,7 @@ def last_all(a, axes=1):
 
 def last_any(a, axes=1):
     """np.any(a, axis=-1) (``axes=2``: over the last two axes), column by column."""
-    a = _columns(a, axes)
+    a = _columns(a, axes, logical=True)
     if a.shape[-1] == 0:
         return np.zeros(a.shape[:-1], bool)
     out = np.array(a[..., 0], dtype=bool)

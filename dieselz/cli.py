@@ -700,6 +700,8 @@ def run(argv=None) -> None:
         print(code, file=sys.stderr)
         code = 1
     for stream in (sys.stdout, sys.stderr):
+        if stream is None:                   # started with the descriptor closed (`2>&-`)
+            continue
         try:
             stream.flush()
         except BrokenPipeError:
@@ -719,7 +721,7 @@ def _cannot_write(exc) -> int:
     try:
         sys.stderr.write(f"dieselz: error: cannot write the output: {getattr(exc, 'strerror', None) or exc}\n")
         sys.stderr.flush()
-    except (OSError, ValueError):
+    except (OSError, ValueError, AttributeError):
         pass
     return EXIT_BAD_INPUT
 

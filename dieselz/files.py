@@ -2,8 +2,10 @@
 
 A failed or interrupted run never leaves a truncated file behind, and a re-run replaces
 the old file whole. A symbolic link is followed (the file it names is replaced, the link
-stays), and a target that is not a regular file (``/dev/null``, ``/dev/stdout``, a FIFO) is
-written in place: renaming onto it would replace the device or pipe with a file.
+stays). A target that is not a regular file (``/dev/null``, a FIFO) is written in place:
+renaming onto it would replace the device or pipe with a file. So is any path under /dev or
+/proc (``/dev/stdout``, ``/dev/fd/3``), appended to: it is one of the process's own
+descriptors, which may be a file the shell opened (``>> log``) and must not be replaced.
 """
 
 from __future__ import annotations
@@ -23,9 +25,10 @@ os.umask(_UMASK)
 def atomic_writer(path, mode="w", encoding="utf-8", newline=None):
     """Open a temporary file in ``path``'s directory; rename it onto ``path`` on success."""
     path = os.fspath(path)
-    if os.path.exists(path) and not stat.S_ISREG(os.stat(path).st_mode):
+    descriptor = os.path.abspath(path).startswith(("/dev/", "/proc/"))
+    if descriptor or (os.path.exists(path) and not stat.S_ISREG(os.stat(path).st_mode)):
         kwargs = {} if "b" in mode else {"encoding": encoding, "newline": newline}
-        with open(path, mode, **kwargs) as fh:
+        with open(path, mode.replace("w", "a") if descriptor else mode, **kwargs) as fh:
             yield fh
         return
     path = os.path.realpath(path)

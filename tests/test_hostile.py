@@ -442,3 +442,30 @@ def test_a_fuzzed_spec_that_designs_is_a_stable_design(tmp_path_factory, engine,
         assert report["closed_loop"]["stable"], report["engine"]
         target = report["spec"]["design"]["damping_ratio"]
         assert abs(report["closed_loop"]["damping_ratio"] - target) <= 1e-6, report["engine"]
+
+
+def test_console_script_with_a_closed_stream(tmp_path):
+    """Started with stderr or stdout closed (`2>&-`, `>&-`), Python's stream is None: the
+    exit after the command is still the command's code, with no traceback."""
+    spec = str(SPEC_5RTA58)
+    for args, code in (([spec], 0), ([str(tmp_path / "nope.toml")], 2)):
+        for closed in ("2>&-", ">&-"):
+            proc = subprocess.run(f"'{CONSOLE_SCRIPT}' validate {' '.join(args)} {closed}", shell=True,
+                                  capture_output=True, text=True, timeout=120)
+            assert proc.returncode == code, (closed, proc.returncode, proc.stdout, proc.stderr)
+            assert "Traceback" not in proc.stdout + proc.stderr
+
+
+def test_output_onto_dev_stdout_appended_to_a_file(tmp_path):
+    """--output /dev/stdout with stdout a file the shell opened for appending (`>> log`):
+    the rows are appended to it, the file is neither replaced nor truncated (a rename onto
+    what /dev/stdout resolves to replaced it, losing what it held)."""
+    log = tmp_path / "log.csv"
+    log.write_text("line written before\n")
+    inode = os.stat(log).st_ino
+    proc = subprocess.run(f"'{CONSOLE_SCRIPT}' sweep '{SPEC_5RTA58}' --period 0.1:1:2 -q --format csv "
+                          f"-o /dev/stdout >> '{log}'", shell=True, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    lines = log.read_text().splitlines()
+    assert os.stat(log).st_ino == inode
+    assert lines[0] == "line written before" and lines[1].startswith("engine,") and len(lines) == 4

@@ -459,3 +459,17 @@ def test_sensitivity_polynomial_known_roots(loop):
         monic = desc / desc[0]
         size = np.poly(-np.abs(got)).real
         assert np.all(np.abs(np.poly(got) - monic) <= 1e-12 * size), (loop, i)
+
+
+def test_last_axis_reductions_on_empty_batches_and_other_dtypes():
+    """An empty batch gives an empty result (as numpy's reductions do), also over the last two
+    axes, and through poly_roots_small; last_all / last_any read truth values of any dtype."""
+    assert _numerics.last_all(np.zeros((0, 3, 3), bool), axes=2).shape == (0,)
+    assert _numerics.last_any(np.zeros((0, 2)), axes=1).shape == (0,)
+    assert _numerics.last_max(np.zeros((0, 4, 2)), axes=2).shape == (0,)
+    assert poly_roots_small(np.zeros((0, 6))).shape == (0, 5)
+    from dieselz.design import poly_roots
+    assert poly_roots(np.zeros((0, 4))).shape == (0, 3)
+    for a in (np.array([[2, 1], [0, 3], [0, 0]]), np.array([[0.5, np.nan], [0.0, -1.0], [0.0, 0.0]])):
+        assert_array_equal(_numerics.last_all(a), np.all(a, axis=-1))
+        assert_array_equal(_numerics.last_any(a), np.any(a, axis=-1))
