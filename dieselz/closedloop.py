@@ -227,15 +227,22 @@ def _defective_horizon(a, e0, c, tail, squarings=60):
     p = np.full(scale.shape, -1)
     log_q = np.zeros(scale.shape)
     for i in range(squarings):
-        norm = np.linalg.norm(power, ord=2, axis=(-2, -1))
+        # a row whose powers overflow before they decay (a Jordan block near |z| = 1 with a
+        # large coupling, on generating sets at T = 0.1-3 ms with delays: points the design's
+        # own check calls numerically_unreliable) gets no bound, inf; its inf/NaN matrix
+        # stopped the SVD of the 2-norm ("SVD did not converge", exit 3, the whole batch)
+        finite = last_all(np.isfinite(power), axes=2)
+        norm = np.where(finite, np.linalg.norm(np.where(finite[:, None, None], power, 0.0), ord=2, axis=(-2, -1)),
+                        np.inf)
         hit = (p < 0) & (norm < 0.5)
         p = np.where(hit, i, p)
         log_q = np.where(hit, np.log(np.maximum(norm, 1e-300)), log_q)
-        going = p < 0
+        going = (p < 0) & finite
         if not np.any(going):
             break
         log_m = np.where(going, log_m + np.log(np.maximum(norm, 1.0)), log_m)
-        power = np.where(going[:, None, None], power @ power, power)
+        with np.errstate(over="ignore", invalid="ignore"):
+            power = np.where(going[:, None, None], power @ power, power)
     with np.errstate(divide="ignore", invalid="ignore"):
         blocks = np.ceil((np.log(np.asarray(tail, dtype=float)) - np.log(np.maximum(scale, 1e-300)) - log_m) / log_q)
     blocks = np.where(scale > 0, np.maximum(blocks, 0.0), 0.0)

@@ -473,3 +473,37 @@ def test_last_axis_reductions_on_empty_batches_and_other_dtypes():
     for a in (np.array([[2, 1], [0, 3], [0, 0]]), np.array([[0.5, np.nan], [0.0, -1.0], [0.0, 0.0]])):
         assert_array_equal(_numerics.last_all(a), np.all(a, axis=-1))
         assert_array_equal(_numerics.last_any(a), np.any(a, axis=-1))
+
+
+def test_defective_horizon_of_a_jordan_block_whose_powers_overflow():
+    """A Jordan block near |z| = 1 whose powers pass 1e308 before they decay (the plain
+    squarings overflowed, and the SVD of the inf/NaN matrix raised "SVD did not converge",
+    exit 3 for the whole batch, on generating sets at T = 0.1-3 ms with delays) has no bound:
+    inf, not a wrong one. A milder block's horizon is still a bound, against
+    c A^k e0 = C(k, 2) lam^(k-2) g^2 in logarithms. The sweep points that raised now give
+    their documented reason."""
+    from dieselz.closedloop import _defective_horizon
+    lam, tail = 1.0 - 1e-6, 1e-10
+    c, e0 = np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 0.0, 1.0]])
+    def block(g):
+        return np.array([[[lam, g, 0.0], [0.0, lam, g], [0.0, 0.0, lam]]])
+    assert _defective_horizon(block(1e150), e0, c, np.array([tail]))[0] == np.inf
+    g = 1e3
+    k = _defective_horizon(block(g), e0, c, np.array([tail]))[0]
+    assert np.isfinite(k)
+    def log_response(j):
+        return np.log(j * (j - 1) / 2.0) + (j - 2) * np.log(lam) + 2.0 * np.log(g)
+    j = np.geomspace(k, 1e3 * k, 2000)
+    assert np.all(log_response(j) < np.log(tail))               # below the tail from k on
+    assert log_response(k / 64.0) > np.log(tail)                 # and not absurdly long
+    from dieselz.spec import load_spec
+    from dieselz import sweep as sw
+    root = __import__("pathlib").Path(__file__).resolve().parents[1]
+    for name, meas, delay, inj, period in [("w6l20-genset", "instant", "0", "30", "0.0016030075187969926"),
+                                           ("w6l20-genset", "mean", "1", "0", "0.0001"),
+                                           ("man6l2131-genset", "mean", "2", "0", "0.0006010025062656643")]:
+        spec = load_spec(root / "engines" / f"{name}.toml")
+        alone = sw.Sweep.from_options([spec], period=period, measurement=meas, computation_delay=delay,
+                                      injection_delay=inj)
+        rows = [chunk for chunk in alone.chunks()]
+        assert [str(s) for chunk in rows for s in chunk["status"]] == ["numerically_unreliable"]
