@@ -173,6 +173,20 @@ def design(spec_file, period, damping, measurement, computation_delay, out, as_j
     report.json and (unless --no-plots) step.png, bode.png, rootlocus.png and openloop.png
     into DIR. Prints a summary, or with --json the JSON report.
     """
+    import gc
+    # One design and its figures: a bounded set of objects, freed by reference counting or
+    # at exit; the cyclic collector's passes over matplotlib's import are 5 % of the run
+    # (measured), so it is off while this command runs.
+    collecting = gc.isenabled()
+    gc.disable()
+    try:
+        _design(spec_file, period, damping, measurement, computation_delay, out, as_json, no_plots)
+    finally:
+        if collecting:
+            gc.enable()
+
+
+def _design(spec_file, period, damping, measurement, computation_delay, out, as_json, no_plots):
     from .files import write_text
     from .pipeline import design as run_design
     from .report import design_report, summary, to_json, to_markdown

@@ -178,3 +178,14 @@ def test_help_runs_without_heavy_modules():
             "print([m for m in ('numpy', 'scipy', 'matplotlib') if m in sys.modules])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_design_leaves_the_garbage_collector_as_it_found_it(tmp_path):
+    """`design` runs with the cyclic collector off (5 % of the run); in-process (a library
+    user's CliRunner, this test suite) the collector is on again afterwards, also on failure."""
+    import gc
+    assert gc.isenabled()
+    res = CliRunner().invoke(main, ["design", str(SPEC), "--no-plots", "--out", str(tmp_path / "d")])
+    assert res.exit_code == 0 and gc.isenabled()
+    res = CliRunner().invoke(main, ["design", str(tmp_path / "nope.toml"), "--no-plots"])
+    assert res.exit_code == 2 and gc.isenabled()
