@@ -124,26 +124,24 @@ def last_max(a, axes=1):
     return out
 
 
-def last_all(a, axes=1):
-    """np.all(a, axis=-1) (``axes=2``: over the last two axes), column by column."""
+def _last_logical(a, axes, op, empty):
     a = _columns(a, axes, logical=True)
     if a.shape[-1] == 0:
-        return np.ones(a.shape[:-1], bool)
+        return np.full(a.shape[:-1], empty)
     out = np.array(a[..., 0], dtype=bool)
     for k in range(1, a.shape[-1]):
-        out &= a[..., k]
+        op(out, a[..., k], out=out)
     return out
+
+
+def last_all(a, axes=1):
+    """np.all(a, axis=-1) (``axes=2``: over the last two axes), column by column."""
+    return _last_logical(a, axes, np.logical_and, True)
 
 
 def last_any(a, axes=1):
     """np.any(a, axis=-1) (``axes=2``: over the last two axes), column by column."""
-    a = _columns(a, axes, logical=True)
-    if a.shape[-1] == 0:
-        return np.zeros(a.shape[:-1], bool)
-    out = np.array(a[..., 0], dtype=bool)
-    for k in range(1, a.shape[-1]):
-        out |= a[..., k]
-    return out
+    return _last_logical(a, axes, np.logical_or, False)
 
 
 def _last_arg(a, better):

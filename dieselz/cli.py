@@ -18,6 +18,7 @@ import warnings
 import click
 
 from .errors import DesignError, DieselzError, OutputError, RequirementFailed, SpecError
+from .files import detach
 
 EXIT_REQUIREMENT = 1
 EXIT_BAD_INPUT = 2
@@ -64,7 +65,7 @@ class _Group(click.Group):
             ctx.exit(130)
         except BrokenPipeError:
             # the reader went away (`| head`): stop quietly, as a filter does
-            _detach_stdout()
+            detach(sys.stdout)
             ctx.exit(0)
         except DieselzError as exc:
             _err(f"dieselz: error: {exc}")
@@ -704,7 +705,7 @@ def run(argv=None) -> None:
     except SystemExit as exc:
         code = exc.code
     except BrokenPipeError:              # --help or --version into `| head`: click's own echo
-        _detach_stdout()
+        detach(sys.stdout)
         code = 0
     except OSError as exc:               # ... or into a full disk
         code = _cannot_write(exc)
@@ -738,13 +739,3 @@ def _cannot_write(exc) -> int:
     except (OSError, ValueError, AttributeError):
         pass
     return EXIT_BAD_INPUT
-
-
-def _detach_stdout() -> None:
-    """Point stdout's descriptor at /dev/null: the reader went away, so a later flush is silent."""
-    try:
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
-        os.close(devnull)
-    except (OSError, ValueError, AttributeError):
-        pass

@@ -11,11 +11,12 @@ descriptors, which may be a file the shell opened (``>> log``) and must not be r
 from __future__ import annotations
 
 import contextlib
+import io
 import os
 import stat
 import tempfile
 
-__all__ = ["atomic_writer", "write_text", "write_bytes"]
+__all__ = ["atomic_writer", "write_text", "write_bytes", "detach"]
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -46,6 +47,17 @@ def atomic_writer(path, mode="w", encoding="utf-8", newline=None):
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
+
+
+def detach(stream) -> None:
+    """Point a closed pipe's descriptor (the reader went away: ``| head``) at /dev/null, so
+    that a later write or the exit-time flush is silent."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, stream.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError, io.UnsupportedOperation):
+        pass
 
 
 def write_text(path, text: str) -> None:

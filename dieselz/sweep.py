@@ -1254,7 +1254,8 @@ def run_sweep(spec_paths, *, period=None, damping=None, load=None, measurement=N
                 stdout.flush()
             except BrokenPipeError:
                 # The reader went away (`| head`): stop quietly, as a filter does.
-                _detach(stdout)
+                from .files import detach
+                detach(stdout)
                 if requirements:
                     raise OutputError("stdout was closed before the sweep finished; "
                                       "the requirements were not checked") from None
@@ -1301,16 +1302,6 @@ def _check_writable(option: str, path: str) -> None:
         raise OutputError(f"{option} {path}: no such directory {directory}")
     if not os.access(directory, os.W_OK):
         raise OutputError(f"{option} {path}: cannot write to {directory} (permission denied)")
-
-
-def _detach(stream) -> None:
-    """Point a closed pipe's descriptor at /dev/null so that the exit-time flush is silent."""
-    try:
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, stream.fileno())
-        os.close(devnull)
-    except (OSError, ValueError, AttributeError, io.UnsupportedOperation):
-        pass
 
 
 PLOT_COLUMNS = ("gain_margin_db", "phase_margin_deg", "overshoot_pct", "settling_time_s")
