@@ -698,16 +698,14 @@ def run(argv=None) -> None:
     figures, matplotlib's 70,000 of them, 0.1 s of a 1.1 s run (measured). So stdout and stderr
     are flushed here and the process ends with ``os._exit`` and the command's exit code. A reader
     that went away (``| head``) is quiet, as in the commands; any other failure to write stdout
-    is bad output (exit 2), where Python itself would exit 120."""
+    is bad output (exit 2), where Python itself would exit 120. (Click's own --help into a
+    closed pipe exits 1, as it always did.)"""
     try:
         main(args=argv, prog_name="dieselz")
         code = 0
     except SystemExit as exc:
         code = exc.code
-    except BrokenPipeError:              # --help or --version into `| head`: click's own echo
-        detach(sys.stdout)
-        code = 0
-    except OSError as exc:               # ... or into a full disk
+    except OSError as exc:               # --help or --version (click's own echo) into a full disk
         code = _cannot_write(exc)
     if code is None:
         code = 0

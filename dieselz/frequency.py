@@ -87,8 +87,8 @@ def _positive_real_roots(asc, guesses=0, extra=None):
     exact arithmetic, for each row (a factor the w-plane gives where the loop has poles or
     zeros at z = 0, see ``_unit_modulus_factors``); divided out first, it can bring the degree
     into the closed forms' range. ``extra`` (..., j): further approximate roots of each row, of
-    small modulus (NaN where a row has none), divided out after the v = -1 ones. Each positive real root is then
-    polished by Newton's method on the polynomial itself.
+    small modulus (NaN where a row has none), divided out after the v = -1 ones. Each
+    positive real root is then polished by Newton's method on the polynomial itself.
     """
     asc = np.asarray(asc, dtype=float)
     deg = asc.shape[-1] - 1
