@@ -3,9 +3,10 @@
 A failed or interrupted run never leaves a truncated file behind, and a re-run replaces
 the old file whole. A symbolic link is followed (the file it names is replaced, the link
 stays). A target that is not a regular file (``/dev/null``, a FIFO) is written in place:
-renaming onto it would replace the device or pipe with a file. So is any path under /dev or
-/proc (``/dev/stdout``, ``/dev/fd/3``), appended to: it is one of the process's own
-descriptors, which may be a file the shell opened (``>> log``) and must not be replaced.
+renaming onto it would replace the device or pipe with a file. So is a name of one of the
+process's own descriptors (``/dev/stdout``, ``/dev/stderr``, ``/dev/fd/N``,
+``/proc/self/fd/N``), appended to: it may be a file the shell opened (``>> log``), which must
+not be replaced. A regular file anywhere else (``/dev/shm/x.csv`` too) is replaced whole.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import re
 import stat
 import tempfile
 
@@ -22,11 +24,15 @@ _UMASK = os.umask(0)
 os.umask(_UMASK)
 
 
+# The names of the process's own file descriptors (Linux and the BSDs).
+_DESCRIPTOR = re.compile(r"/dev/(stdout|stderr|fd/\d+)|/proc/(self|\d+)/fd/\d+")
+
+
 @contextlib.contextmanager
 def atomic_writer(path, mode="w", encoding="utf-8", newline=None):
     """Open a temporary file in ``path``'s directory; rename it onto ``path`` on success."""
     path = os.fspath(path)
-    descriptor = os.path.abspath(path).startswith(("/dev/", "/proc/"))
+    descriptor = _DESCRIPTOR.fullmatch(os.path.abspath(path)) is not None
     if descriptor or (os.path.exists(path) and not stat.S_ISREG(os.stat(path).st_mode)):
         kwargs = {} if "b" in mode else {"encoding": encoding, "newline": newline}
         with open(path, mode.replace("w", "a") if descriptor else mode, **kwargs) as fh:

@@ -469,3 +469,19 @@ def test_output_onto_dev_stdout_appended_to_a_file(tmp_path):
     lines = log.read_text().splitlines()
     assert os.stat(log).st_ino == inode
     assert lines[0] == "line written before" and lines[1].startswith("engine,") and len(lines) == 4
+
+
+@pytest.mark.skipif(not os.path.isdir("/dev/shm") or not os.access("/dev/shm", os.W_OK), reason="no /dev/shm")
+def test_a_regular_file_under_dev_is_replaced_whole(tmp_path):
+    """Only the names of the process's own descriptors are appended to: a regular file under
+    /dev (/dev/shm, a tmpfs) is replaced whole by a second run, like any other file."""
+    target = f"/dev/shm/dieselz-test-{os.getpid()}.csv"
+    args = [str(CONSOLE_SCRIPT), "sweep", str(SPEC_5RTA58), "--period", "0.1:1:2", "-q", "--format", "csv", "-o", target]
+    try:
+        for _ in range(2):
+            assert subprocess.run(args, capture_output=True, text=True, timeout=120).returncode == 0
+        with open(target) as fh:
+            assert len(fh.read().splitlines()) == 3
+    finally:
+        if os.path.exists(target):
+            os.unlink(target)
