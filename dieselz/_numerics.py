@@ -421,8 +421,8 @@ def poly_roots_small(desc, guesses=None, exact_pairs=True, small_guesses=None):
 
     Every row's root set is then checked against the whole polynomial: rebuilt from the
     roots, each coefficient within ROOTS_BACKWARD_TOL of its natural size. The rows that fail
-    (clusters the closed forms lose, guesses that were not roots), and every polynomial still
-    above degree 4, take the companion matrix's eigenvalues (LAPACK). The check admits a
+    (clusters the closed forms lose, guesses that were not roots), and every polynomial above
+    degree 4 that no guess was given for, take the companion matrix's eigenvalues (LAPACK). The check admits a
     backward error up to ROOTS_BACKWARD_TOL, some 1e3 times what LAPACK reaches at worst; on
     random batches the closed forms are as near the true roots as LAPACK (tests/test_roots.py),
     at a fraction of its cost where they hold (a batched small eigenvalue call costs about
@@ -435,6 +435,7 @@ def poly_roots_small(desc, guesses=None, exact_pairs=True, small_guesses=None):
         return np.zeros(batch + (0,), complex)
     if not CLOSED_FORMS or desc.size == 0:
         return _companion_roots(desc)
+
     def per_row(g):
         if g is None:
             return None

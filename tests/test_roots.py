@@ -370,13 +370,15 @@ def test_real_expansion_is_the_complex_one_real_part_and_flags_without_a_solve()
     r = -np.abs(rng.standard_normal((500, 4)) * np.exp(rng.uniform(-15, 15, (500, 4))))
     r[::17, 1] = np.nan
     assert_array_equal(_numerics.expand_roots(r), _numerics.expand_roots(r.astype(complex)).real)
-    a = np.concatenate([np.ones((300, 1)), rng.standard_normal((300, 2))], axis=-1)
+    poles = rng.uniform(-0.9, 0.99, (300, 2))
+    a = np.stack([np.ones(300), -poles.sum(axis=-1), poles.prod(axis=-1)], axis=-1)
     b = rng.standard_normal((300, 2))
-    b[::10] = a[::10, 1:] * 0.0 + np.array([1.0, -1.0]) * np.roots([1.0, *a[0, 1:]])[0].real  # some near-singular
+    b[::10] = np.stack([np.ones(30), -poles[::10, 0]], axis=-1)     # a plant zero on a pole: singular
     d = np.concatenate([np.ones((300, 1)), rng.standard_normal((300, 3))], axis=-1)
     full = solve_diophantine(a, b, d)
     flags = solve_diophantine(a, b, d, solve=False)
     assert flags[0] is None and flags[1] is None
+    assert full[2][::10].all() and not full[2][1::10].any()
     for x, y in zip(full[2:], flags[2:]):
         assert_array_equal(x, y)
 

@@ -550,3 +550,4 @@ def test_sweep_text_with_and_without_orjson_is_the_same(fmt, monkeypatch):
     assert fast.exit_code == plain.exit_code == 0, fast.output
     assert fast.stdout == plain.stdout
     assert "inf" in fast.stdout or "null" in fast.stdout
+    assert "e-05" in fast.stdout              # values outside orjson's range (repr's) are among them

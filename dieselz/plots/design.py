@@ -681,8 +681,9 @@ def _draw_pngs(jobs):
 def write_design_plots(d, out_dir, parallel: bool | None = None) -> list[Path]:
     """Write step.png, bode.png, rootlocus.png (polezero.png for a placed design) and
     openloop.png into ``out_dir`` (created). With ``parallel`` (default: where the machine has
-    more than one core and can fork) the figures are drawn in forked worker processes, each
-    one figure whole, so the files are the same bytes as drawn one after another."""
+    more than one core and can fork) the figures are drawn in two forked worker processes, two
+    figures each, every figure whole in one of them, so the files are the same bytes as drawn
+    one after another."""
     _single(d)
     out = Path(out_dir)
     os.makedirs(out, exist_ok=True)
