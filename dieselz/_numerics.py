@@ -350,19 +350,6 @@ def _deflate(monic, root):
     return q
 
 
-def _deflate_forward(monic, root):
-    """The quotient of monic polynomials (real, descending) by (z - root), by forward
-    deflation (synthetic division from the leading coefficient): stable for a root of the
-    smallest modulus (Wilkinson, as ``_deflate``), such as the w-plane image of a cancelled
-    pole near z = 1 among the sensitivity polynomial's roots. Its remainder is dropped."""
-    m = monic.shape[-1] - 1
-    q = np.empty(monic.shape[:-1] + (m,))
-    q[..., 0] = monic[..., 0]
-    for k in range(1, m):
-        q[..., k] = monic[..., k] + root * q[..., k - 1]
-    return q
-
-
 def _conjugate_pairs(roots):
     """Make each complex root's partner its exact conjugate, as a real polynomial's are (and
     as LAPACK returns them): each root with Im < 0 paired with the root with Im > 0 nearest
@@ -401,7 +388,7 @@ def _conjugate_pairs(roots):
     return np.where(paired, out, out.real + 0j)
 
 
-def poly_roots_small(desc, guesses=None, exact_pairs=True, small_guesses=None):
+def poly_roots_small(desc, guesses=None, exact_pairs=True):
     """Roots of batched real polynomials with a nonzero leading coefficient, descending
     (..., m+1): (..., m) complex, in no particular order.
 
@@ -409,10 +396,8 @@ def poly_roots_small(desc, guesses=None, exact_pairs=True, small_guesses=None):
       with different numbers of them are solved apart, so no row depends on its batch).
     - Above degree 4, ``guesses`` (..., k): real, nonzero approximations of roots (e.g. a
       cancelled pole), each polished by a Newton step and divided out, while the degree is
-      above 4; rows whose guess is 0 or not finite take LAPACK. ``small_guesses`` (..., k):
-      the same for roots of small modulus, divided out after them by forward deflation. A
-      polynomial still above degree 4 then takes the companion matrix of its quotient,
-      checked as below.
+      above 4; rows whose guess is 0 or not finite take LAPACK. A polynomial still above
+      degree 4 then takes the companion matrix of its quotient, checked as below.
     - Degrees 1 to 4 in closed form (quadratic formula, Cardano, Ferrari), polished by a
       Newton step kept only where it lowers |f|.
 
@@ -442,7 +427,7 @@ def poly_roots_small(desc, guesses=None, exact_pairs=True, small_guesses=None):
         g = np.asarray(g, dtype=float)
         return np.broadcast_to(g.reshape(g.shape[:-1] + (-1,)) if g.ndim else g[None],
                                batch + (g.shape[-1] if g.ndim else 1,))
-    guesses, small_guesses = per_row(guesses), per_row(small_guesses)
+    guesses = per_row(guesses)
     # roots at z = 0: the trailing zero coefficients of each row; rows with different numbers of
     # them are solved apart, so that a row's roots never depend on the batch it is in
     flat = desc.reshape(-1, m + 1)
@@ -452,11 +437,9 @@ def poly_roots_small(desc, guesses=None, exact_pairs=True, small_guesses=None):
     if counts.size > 1:
         out = np.empty((flat.shape[0], m), complex)
         g_flat = None if guesses is None else guesses.reshape(flat.shape[0], -1)
-        s_flat = None if small_guesses is None else small_guesses.reshape(flat.shape[0], -1)
         for count in counts:
             rows = np.nonzero(zeros == count)[0]
-            out[rows] = poly_roots_small(flat[rows], None if g_flat is None else g_flat[rows], exact_pairs,
-                                         None if s_flat is None else s_flat[rows])
+            out[rows] = poly_roots_small(flat[rows], None if g_flat is None else g_flat[rows], exact_pairs)
         return out.reshape(batch + (m,))
     zeros = int(counts[0])
     with np.errstate(all="ignore"):
@@ -464,17 +447,16 @@ def poly_roots_small(desc, guesses=None, exact_pairs=True, small_guesses=None):
         work = monic[..., :m + 1 - zeros]
         found = []
         usable = np.ones(batch, bool)
-        for given, deflate in ((guesses, _deflate), (small_guesses, _deflate_forward)):
-            for k in range(0 if given is None else given.shape[-1]):
-                if work.shape[-1] - 1 <= 4:
-                    break
-                g = _polish(work, given[..., k:k + 1].astype(complex))[..., 0].real
-                # a guess that is no number, or 0 (z = 0 is divided out above), cannot be used:
-                # those rows take LAPACK
-                usable &= np.isfinite(g) & (g != 0.0)
-                g = np.where(usable, g, 1.0)
-                found.append(g + 0j)
-                work = deflate(work, g)
+        for k in range(0 if guesses is None else guesses.shape[-1]):
+            if work.shape[-1] - 1 <= 4:
+                break
+            g = _polish(work, guesses[..., k:k + 1].astype(complex))[..., 0].real
+            # a guess that is no number, or 0 (z = 0 is divided out above), cannot be used:
+            # those rows take LAPACK
+            usable &= np.isfinite(g) & (g != 0.0)
+            g = np.where(usable, g, 1.0)
+            found.append(g + 0j)
+            work = _deflate(work, g)
         if work.shape[-1] - 1 > 4:
             if not found:
                 return _companion_roots(desc)

@@ -15,7 +15,7 @@ import numpy as np
 from ._numerics import (_companion_roots, horner, last_all, last_any, last_argmax, last_argmin, last_max,
                         poly_roots_small, polymul)
 
-__all__ = ["Margins", "open_loop", "open_loop_at_w", "margins", "sensitivity_peak", "w_to_rad_s"]
+__all__ = ["Margins", "open_loop", "open_loop_cancelled", "open_loop_at_w", "margins", "sensitivity_peak", "w_to_rad_s"]
 
 
 @dataclass(frozen=True)
@@ -45,6 +45,23 @@ def open_loop(plant, ctrl):
     den = polymul(ctrl.p, plant.a)
     pad = den.shape[-1] - num.shape[-1]
     num = np.concatenate([np.zeros(num.shape[:-1] + (pad,)), num], axis=-1)
+    return num, den
+
+
+def open_loop_cancelled(plant, ctrl):
+    """Gc(z) G(z) (26) of the paper's design with its cancellation done: the controller's
+    zero sits on the slow plant pole (30), so (z - z_slow) divides out of R B and P A, and
+    L = r0 B(z) / ((z - 1)(z - z_fast) z^(n-2)), the loop the gain was solved on
+    (``design_controller``'s Q). The same function as ``open_loop``'s, of one degree less,
+    built from the plant's poles rather than by dividing A's rounded coefficients by a root
+    they hold only to rounding (near z = 1, at T << T2, that dipole made |L| lose digits).
+    Descending powers, equal length (n + 1)."""
+    n = plant.b.shape[-1]
+    batch = plant.b.shape[:-1]
+    z_fast = plant.poles[..., 0]
+    den = np.zeros(batch + (n + 1,))
+    den[..., 0], den[..., 1], den[..., 2] = 1.0, -(1.0 + z_fast), z_fast
+    num = np.concatenate([np.zeros(batch + (1,)), ctrl.r[..., :1] * plant.b], axis=-1)
     return num, den
 
 
@@ -78,7 +95,7 @@ def _split_jw(gamma):
     return re, im
 
 
-def _positive_real_roots(asc, guesses=0, extra=None):
+def _positive_real_roots(asc, guesses=0):
     """Positive real roots of batched polynomials (ascending coefficients), NaN-padded, polished.
 
     The roots come from ``poly_roots_small``: closed forms to degree 4, each row's set
@@ -86,9 +103,8 @@ def _positive_real_roots(asc, guesses=0, extra=None):
     the check fails or the degree is higher. ``guesses``: how many times v = -1 is a root in
     exact arithmetic, for each row (a factor the w-plane gives where the loop has poles or
     zeros at z = 0, see ``_unit_modulus_factors``); divided out first, it can bring the degree
-    into the closed forms' range. ``extra`` (..., j): further approximate roots of each row, of
-    small modulus (NaN where a row has none), divided out after the v = -1 ones. Each
-    positive real root is then polished by Newton's method on the polynomial itself.
+    into the closed forms' range. Each positive real root is then polished by Newton's method
+    on the polynomial itself.
     """
     asc = np.asarray(asc, dtype=float)
     deg = asc.shape[-1] - 1
@@ -106,18 +122,11 @@ def _positive_real_roots(asc, guesses=0, extra=None):
     finite = last_all(np.isfinite(desc))
     safe = np.where(finite[..., None], desc, np.eye(1, deg + 1, 0)[0])
     counts = np.broadcast_to(np.asarray(guesses, dtype=int), batch)
-    if extra is None:
-        extra = np.zeros(batch + (0,))
-    extra = np.broadcast_to(extra, batch + extra.shape[-1:])
-    has_extra = last_all(np.isfinite(extra)) if extra.shape[-1] else np.zeros(batch, bool)
     roots = np.empty(batch + (deg,), complex)
     for count in np.unique(counts):                # rows apart by their factor count
-        for with_extra in (False, True):           # ... and by whether they have the extra guesses
-            rows = (counts == count) & (has_extra == with_extra)
-            if not np.any(rows):
-                continue
-            roots[rows] = poly_roots_small(safe[rows], np.full((np.count_nonzero(rows), count), -1.0) if count else None,
-                                           exact_pairs=False, small_guesses=extra[rows] if with_extra else None)
+        rows = counts == count
+        roots[rows] = poly_roots_small(safe[rows], np.full((np.count_nonzero(rows), count), -1.0) if count else None,
+                                       exact_pairs=False)
     # Roots with Re > 0 and a small imaginary part: a double (or near-double) positive root,
     # a crossover where the curve is tangent. LAPACK resolves such a pair to |Im| ~ sqrt(eps),
     # below the 1e-7 taken as real; the closed forms, held to a looser check, may leave up to
@@ -157,7 +166,7 @@ def _derivative(asc):
     return asc[..., 1:] * np.arange(1, asc.shape[-1])
 
 
-def sensitivity_peak(num, den, period_s, _parts=None, cancelled=None):
+def sensitivity_peak(num, den, period_s, _parts=None):
     """Ms = max over the unit circle of |S| = |1/(1 + L)| = |D|/|D + N|, L = num/den, exactly.
 
     In the w-plane |S|^2 = P1(v)/P2(v), v = w^2, with P1 = |D(jw)|^2 and P2 = |(D + N)(jw)|^2
@@ -167,15 +176,14 @@ def sensitivity_peak(num, den, period_s, _parts=None, cancelled=None):
     and the Nyquist point z = -1, w = inf); |S| is evaluated at each and the largest taken.
     Returns (Ms, w, omega rad/s). ``_parts``: the w-plane products ``margins`` already has.
 
-    Two kinds of root of that polynomial are known, and divided out first where its degree is
-    above the closed forms' (a delayed loop's is 8): v = -1, with P1 = (1 + v)^k1 U and
+    One root of that polynomial is known, and divided out first where its degree is above
+    the closed forms' (6 on the mean-speed + one-firing loop): v = -1, with P1 = (1 + v)^k1 U and
     P2 = (1 + v)^k2 W (``_unit_modulus_factors`` of D and D + N), of multiplicity
     k1 + k2 - 1 where k1 != k2 and 2 k where k1 = k2 = k (P1' P2 - P1 P2' = (1 + v)^(k1+k2-1)
-    ((k1 - k2) U W + (1 + v)(U' W - U W'))); and, where the controller's zero ``cancelled``
-    sits on a plant pole z_c (the paper's design), the double root v = -((1 - z_c)/(1 + z_c))^2:
-    |z - z_c|^2 = ((1 - z_c)^2 + (1 + z_c)^2 v)/(1 + v) is then a factor of both P1 and P2, so
-    its square is one of P1' P2 - P1 P2'. Neither is a positive root: they only make the
-    polynomial left smaller.
+    ((k1 - k2) U W + (1 + v)(U' W - U W'))). It is not a positive root: it only makes the
+    polynomial left smaller. (A loop given with a pole-zero pair that cancels, as the paper's
+    design has, has the pair's double root too; the pipeline divides the pair out of the
+    loop first, ``open_loop_cancelled``.)
     """
     T = np.asarray(period_s, dtype=float)
     if _parts is None:
@@ -191,14 +199,8 @@ def sensitivity_peak(num, den, period_s, _parts=None, cancelled=None):
     stationary = (polymul(_derivative(p1), p2) - polymul(p1, _derivative(p2)))[..., :-1]
     k1, k2 = _unit_modulus_factors(den), _unit_modulus_factors(den + num)
     minus_one = np.where(k1 == k2, 2 * k1, np.maximum(k1 + k2 - 1, 0))
-    extra = None
-    if cancelled is not None:
-        with np.errstate(invalid="ignore", divide="ignore"):
-            zc = np.asarray(cancelled, dtype=float)
-            v_c = np.where(np.abs(zc) < 1.0, -((1.0 - zc) / (1.0 + zc)) ** 2, np.nan)
-        extra = np.stack([v_c, v_c], axis=-1)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        w = np.sqrt(_positive_real_roots(stationary, minus_one, extra))
+        w = np.sqrt(_positive_real_roots(stationary, minus_one))
         w = np.concatenate([np.zeros(w.shape[:-1] + (1,)), w], axis=-1)
         s_w = np.abs(1.0 / (1.0 + open_loop_at_w(num, den, np.nan_to_num(w, nan=0.0))))
         s_w = np.where(np.isfinite(w), s_w, -np.inf)
@@ -216,10 +218,8 @@ def sensitivity_peak(num, den, period_s, _parts=None, cancelled=None):
     return ms, ms_w, w_to_rad_s(ms_w, T)
 
 
-def margins(num, den, period_s, cancelled=None) -> Margins:
-    """Gain and phase margins of L = num/den (descending z-polynomials of equal length).
-    ``cancelled``: the controller's zero where it cancels a plant pole (NaN elsewhere), a
-    known factor of the Ms polynomial (``sensitivity_peak``)."""
+def margins(num, den, period_s) -> Margins:
+    """Gain and phase margins of L = num/den (descending z-polynomials of equal length)."""
     T = np.asarray(period_s, dtype=float)
     nr, ni = _split_jw(_w_plane(num))
     dr, di = _split_jw(_w_plane(den))
@@ -260,7 +260,7 @@ def margins(num, den, period_s, cancelled=None) -> Margins:
         else:
             pm = np.full(T.shape, np.inf)
             pm_w = np.full(T.shape, np.nan)
-    ms, ms_w, ms_rad_s = sensitivity_peak(num, den, T, (dd, nn, polymul(nr, dr) + polymul(ni, di)), cancelled)
+    ms, ms_w, ms_rad_s = sensitivity_peak(num, den, T, (dd, nn, polymul(nr, dr) + polymul(ni, di)))
     return Margins(
         gain_margin_db=gm, gain_margin_w=gm_w, gain_margin_rad_s=w_to_rad_s(gm_w, T),
         phase_margin_deg=pm, phase_margin_w=pm_w, phase_margin_rad_s=w_to_rad_s(pm_w, T),

@@ -19,7 +19,7 @@ from .closedloop import (ClosedLoop, LoadStepMetrics, StepMetrics, close_loop, l
 from .design import VERIFY_DAMPING_TOL, Controller, design_controller, design_place
 from .engine import RPM_PER_RAD_S, LinearModel, linearise, open_loop_step_metrics
 from .errors import DesignError
-from .frequency import Margins, margins, open_loop, sensitivity_peak
+from .frequency import Margins, margins, open_loop, open_loop_cancelled, sensitivity_peak
 from .errors import SpecError
 from .sampling import MEASUREMENTS, SampledPlant, delay_split, discretise, firing_interval_s, load_disturbance
 from .spec import Spec
@@ -191,11 +191,12 @@ def _design_stages(plant: SampledPlant, zeta, place=None, wn=None, kappa=None, m
     unreliable = (ctrl.status == "ok") & ~verified
     if np.any(unreliable):
         ctrl = replace(ctrl, status=np.where(unreliable, "numerically_unreliable", ctrl.status))
-    num, den = open_loop(plant, ctrl)
-    # the paper's design puts the controller's zero on the slow plant pole: a known factor of
-    # the Ms polynomial (frequency.sensitivity_peak); a placed design's zero cancels nothing
-    cancelled = None if place is not None and np.all(place) else ctrl.zero
-    return Evaluation(controller=ctrl, loop=loop, margins=margins(num, den, plant.period_s, cancelled),
+    # the paper's design puts the controller's zero on the slow plant pole: its margins are
+    # those of the loop with the pair divided out (one degree less: the crossover and Ms
+    # polynomials come down by one and two); a placed design's zero cancels nothing
+    placed = place is not None and np.all(place)
+    num, den = open_loop(plant, ctrl) if placed else open_loop_cancelled(plant, ctrl)
+    return Evaluation(controller=ctrl, loop=loop, margins=margins(num, den, plant.period_s),
                       step=step_metrics(loop, plant.period_s))
 
 

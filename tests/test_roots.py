@@ -404,12 +404,12 @@ MORE_LOOPS = {"instant+2": dict(engine=PAPER, computation_delay=2),
 
 @pytest.mark.parametrize("loop", [k for k in LOOPS if k != "paper"] + list(MORE_LOOPS))
 def test_sensitivity_polynomial_known_roots(loop):
-    """The roots ``frequency.sensitivity_peak`` divides out of P1' P2 - P1 P2' before solving
-    it are roots: v = -1 as many times as it counts from the factors (1 + v) of |D|^2 and
+    """The root ``frequency.sensitivity_peak`` divides out of P1' P2 - P1 P2' before solving
+    it is a root: v = -1 as many times as it counts from the factors (1 + v) of |D|^2 and
     |D + N|^2 (found among the companion matrix's eigenvalues, which cluster around a k-fold
-    root within ~eps^(1/k)), and, for the paper's cancelling design, the double root
-    at the cancelled pole's image -((1 - z_c)/(1 + z_c))^2; the positive real roots survive
-    the deflation, and the set found so is backward stable."""
+    root within ~eps^(1/k)), on the loop the pipeline measures (the paper's cancelling design
+    with its pair divided out); the positive real roots survive the deflation, and the set
+    found so is backward stable."""
     from dieselz import frequency as fr
     kw = dict({**LOOPS, **MORE_LOOPS}[loop])
     engine = kw.pop("engine")
@@ -419,7 +419,8 @@ def test_sensitivity_polynomial_known_roots(loop):
     d = design_points(**engine, **kw, period_s=periods)
     ok = d.status == "ok"
     assert np.count_nonzero(ok) >= 5
-    num, den = fr.open_loop(d.plant, d.controller)
+    cancel = str(d.controller.method[0]) == "cancel"
+    num, den = (fr.open_loop_cancelled if cancel else fr.open_loop)(d.plant, d.controller)
     nr, ni = fr._split_jw(fr._w_plane(num))
     dr, di = fr._split_jw(fr._w_plane(den))
     dd = _numerics.polymul(dr, dr) + _numerics.polymul(di, di)
@@ -429,7 +430,6 @@ def test_sensitivity_polynomial_known_roots(loop):
     st = (_numerics.polymul(fr._derivative(p1), p2) - _numerics.polymul(p1, fr._derivative(p2)))[..., :-1]
     k1, k2 = fr._unit_modulus_factors(den), fr._unit_modulus_factors(den + num)
     mult = np.where(k1 == k2, 2 * k1, np.maximum(k1 + k2 - 1, 0))
-    cancel = str(d.controller.method[0]) == "cancel"
     for i in np.nonzero(ok)[0]:
         desc = st[i][::-1]
         desc = desc[np.argmax(desc != 0):]
@@ -442,15 +442,8 @@ def test_sensitivity_polynomial_known_roots(loop):
         # (at most: a rounding residue where R B's last coefficient should be 0, as in a placed
         # design, hides a factor, which then is left to the solver; never one too many)
         rest = roots[near_minus_one[mult[i]:]]
-        if cancel:
-            zc = d.controller.zero[i]
-            vc = -((1.0 - zc) / (1.0 + zc)) ** 2
-            near = np.abs(rest - vc) <= 1e-6 * max(1.0, abs(vc))
-            assert np.count_nonzero(near) == 2, (loop, i, rest, vc)
-            rest = rest[~near]
         got = poly_roots_small(desc[None, :], np.full((1, int(mult[i])), -1.0) if mult[i] else None,
-                               exact_pairs=False,
-                               small_guesses=np.array([[vc, vc]]) if cancel else None)[0]
+                               exact_pairs=False)[0]
         assert got.shape == roots.shape and np.all(np.isfinite(got))
         # the positive real roots (the candidates for the peak, polished afterwards on the
         # whole polynomial) to 1e-9 of the eigenvalues'; the whole set rebuilds the polynomial
@@ -461,6 +454,62 @@ def test_sensitivity_polynomial_known_roots(loop):
         monic = desc / desc[0]
         size = np.poly(-np.abs(got)).real
         assert np.all(np.abs(np.poly(got) - monic) <= 1e-12 * size), (loop, i)
+
+
+@pytest.mark.parametrize("loop", ["paper", "mean+1", "mean+2,inj20"])
+def test_the_cancelled_loop_is_the_open_loop_with_its_pair_divided_out(loop):
+    """``open_loop_cancelled``, whose margins the pipeline reports for the paper's design, is
+    R B / (P A) with (z - z_slow) divided out: the same polynomials times that factor (an
+    expansion by numpy), the same L, the same margins to the full form's rounding. And it is
+    the designed loop Kc B(z) / ((z - 1)(z - z_fast) z^(n-2)) evaluated in extended precision
+    (an independent evaluation, factored), whose |L| = 1 at the reported gain crossover and
+    L is real at the phase crossover, to rounding. The full R B / (P A), its A holding z_slow
+    only to its coefficients' rounding, misses |L| = 1 by up to 6e-10 at T = 2 ms, where
+    z_slow is within 0.002 of the integrator (and 3e-13 at T = 20 ms)."""
+    from dieselz import frequency as fr
+    kw = dict(LOOPS[loop])
+    engine = kw.pop("engine")
+    periods = np.logspace(-3, -0.25, 23)
+    d = design_points(**engine, **kw, period_s=periods)
+    ok = d.status == "ok"
+    assert np.count_nonzero(ok) >= 20
+    num, den = fr.open_loop(d.plant, d.controller)
+    num_c, den_c = fr.open_loop_cancelled(d.plant, d.controller)
+    assert den_c.shape[-1] == den.shape[-1] - 1
+    z_slow = d.plant.poles[:, 1]
+    for i in np.nonzero(ok)[0]:
+        for full, part in ((num[i], num_c[i]), (den[i], den_c[i])):
+            product = np.convolve(part, [1.0, -z_slow[i]])[-full.size:]     # part: a leading 0 or 1
+            assert_allclose(product, full, rtol=0, atol=1e-14 * np.abs(full).max())
+    w = np.logspace(-4, 3, 400)
+    assert_allclose(fr.open_loop_at_w(num[ok], den[ok], w[None, :]),
+                    fr.open_loop_at_w(num_c[ok], den_c[ok], w[None, :]), rtol=1e-6)
+    m_full = fr.margins(num[ok], den[ok], d.period_s[ok])
+    m = d.margins
+    assert_allclose(m.gain_margin_db[ok], m_full.gain_margin_db, rtol=0, atol=1e-9)
+    assert_allclose(m.phase_margin_deg[ok], m_full.phase_margin_deg, rtol=0, atol=1e-7)
+    assert_allclose(m.phase_margin_w[ok], m_full.phase_margin_w, rtol=2e-9)
+    assert_allclose(m.gain_margin_w[ok], m_full.gain_margin_w, rtol=1e-9)
+    assert_allclose(m.sensitivity_peak[ok], m_full.sensitivity_peak, rtol=1e-9)
+    if np.finfo(np.longdouble).eps > 1e-18:
+        pytest.skip("no extended precision on this platform")
+    wide = np.longdouble
+    n = d.plant.b.shape[-1]
+
+    def designed(i, x):
+        x = np.asarray(x).astype(wide)
+        z = (wide(1) + 1j * x) / (wide(1) - 1j * x)
+        return (wide(d.controller.gain[i]) * np.polyval(d.plant.b[i].astype(wide), z)
+                / ((z - 1) * (z - wide(d.plant.poles[i, 0])) * z ** (n - 2)))
+
+    for i in np.nonzero(ok)[0]:
+        assert_allclose(fr.open_loop_at_w(num_c[i], den_c[i], w).astype(complex),
+                        designed(i, w).astype(complex), rtol=1e-9)
+        miss = abs(abs(designed(i, m.phase_margin_w[i])) - 1)
+        assert miss <= (1e-13 if periods[i] >= 3e-3 else 1e-12), (loop, periods[i], miss)
+        if np.isfinite(m.gain_margin_w[i]):
+            at = designed(i, m.gain_margin_w[i])
+            assert abs(at.imag / at.real) <= 1e-12, (loop, periods[i], at)
 
 
 def test_last_axis_reductions_on_empty_batches_and_other_dtypes():
