@@ -169,6 +169,7 @@ def poly_roots(coeffs) -> np.ndarray:
 _CONTOUR_POINTS = 96     # log-spaced points along the contour that bracket its crossings
 _CONTOUR_SPAN = 1e-4     # from this fraction of min(pi, T/T_fast) up to pi
 _CANDIDATES = 6          # crossings kept per point (the dominant one is among the first)
+_GRID_ROWS = 256         # points of a batch whose grid is evaluated at once
 
 
 def contour_gain(q, b, zeta, theta_lo):
@@ -210,7 +211,17 @@ def contour_gain(q, b, zeta, theta_lo):
     s = np.linspace(0.0, 1.0, _CONTOUR_POINTS)
     with np.errstate(all="ignore"):
         grid = lo_end[..., None] * (hi_end / lo_end[..., None]) ** s
-        values = f(grid, derivative=False)[0].imag
+        # F on the grid, _GRID_ROWS rows at a time: a chunk's temporaries (4,096 x 96 complex,
+        # 6 MB each) do not stay in the cache, a block's do (measured 5.0 -> 3.5 us a point)
+        flat = grid.reshape(-1, _CONTOUR_POINTS)
+        q2, b2 = q.reshape(-1, n + 1), b.reshape(-1, n)
+        s2 = np.broadcast_to(slope, batch + (1,)).reshape(-1, 1)
+        values = np.empty(flat.shape)
+        for first in range(0, flat.shape[0], _GRID_ROWS):
+            block = slice(first, first + _GRID_ROWS)
+            z = np.exp(s2[block] * flat[block])
+            values[block] = (polyval(q2[block], z) * np.conj(polyval(b2[block], z))).imag
+        values = values.reshape(grid.shape)
         positive = values > 0.0
         change = (positive[..., :-1] != positive[..., 1:]) & np.isfinite(values[..., :-1]) \
             & np.isfinite(values[..., 1:])

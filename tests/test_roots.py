@@ -285,6 +285,26 @@ def test_each_point_equals_itself_designed_alone_on_delayed_loops():
                                 err_msg=f"{where} {name}")
 
 
+def test_the_contour_grid_in_blocks_gives_the_same_design(monkeypatch):
+    """``contour_gain`` evaluates its bracketing grid ``_GRID_ROWS`` points at a time (for the
+    cache); the blocks change nothing: 700 points (two whole blocks and a part) designed with
+    blocks of one point, of the default size and of the whole batch give the same gains,
+    poles and margins, bit for bit."""
+    from dieselz import design as dz
+    periods = np.geomspace(2e-3, 2.0, 700)
+    kw = dict(speed_measurement="mean", computation_delay=1)
+    results = []
+    for rows in (1, dz._GRID_ROWS, 10_000):
+        monkeypatch.setattr(dz, "_GRID_ROWS", rows)
+        results.append(design_points(**PAPER, **kw, period_s=periods))
+    assert np.count_nonzero(results[0].status == "ok") >= 600
+    for other in results[1:]:
+        assert_array_equal(other.controller.gain, results[0].controller.gain)
+        assert_array_equal(other.loop.poles, results[0].loop.poles)
+        assert_array_equal(other.margins.phase_margin_deg, results[0].margins.phase_margin_deg)
+        assert_array_equal(other.margins.sensitivity_peak, results[0].margins.sensitivity_peak)
+
+
 def test_the_horizon_of_a_jordan_block_is_a_true_bound():
     """(z - 0.99)^2 as a companion matrix (no basis of eigenvectors): the step is simulated at
     least until |c A^k e0| has fallen below the tail for good (found here by running it)."""
