@@ -679,8 +679,10 @@ def sweep_command(spec_files, period, damping, load, load_exponent, method, droo
     With --require, exit 1 when any point violates a requirement (a point without a design
     violates all), printing the count and the worst point to stderr; exit 0 when all hold.
     """
+    from ._alloc import keep_freed_memory
     from .sweep import run_sweep
 
+    keep_freed_memory()
     run_sweep(spec_files, period=period, damping=damping, load=load, measurement=measurement,
               computation_delay=computation_delay, injection_delay=injection_delay,
               load_exponent=load_exponent, method=method, droop=droop, wn=wn, vary=vary, fixed=fixed,

@@ -7,6 +7,7 @@ import io
 import json
 import math
 import os
+import platform
 import subprocess
 import sys
 from pathlib import Path
@@ -551,3 +552,34 @@ def test_sweep_text_with_and_without_orjson_is_the_same(fmt, monkeypatch):
     assert fast.stdout == plain.stdout
     assert "inf" in fast.stdout or "null" in fast.stdout
     assert "e-05" in fast.stdout              # values outside orjson's range (repr's) are among them
+
+
+_FAULTS = """
+import resource, sys
+import numpy as np
+if sys.argv[1] == "kept":
+    from dieselz._alloc import keep_freed_memory
+    assert keep_freed_memory()
+from dieselz.pipeline import design_points
+kw = dict(cylinders=5, stroke=2, rpm=123.0, power_kw=6600.0, fuel_rate_kg_s=0.3833, rack=0.82,
+          inertia_kgm2=68503.8, speed_measurement="mean", computation_delay=1)
+T = np.linspace(0.02, 0.6, 4096)
+design_points(**kw, period_s=T)
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(3):
+    design_points(**kw, period_s=T)
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc", reason="glibc only")
+def test_the_sweep_keeps_freed_chunk_memory_instead_of_faulting_it_in_again():
+    """``_alloc.keep_freed_memory`` (called by the sweep command): after it, designing a
+    4,096-point chunk again takes its temporaries from the heap, where glibc's default mmaps
+    and unmaps them each time (page faults counted by getrusage, in a fresh process: about
+    20,000 for three chunks before, under 100 after, on this project's machine)."""
+    def faults(mode):
+        out = subprocess.run([sys.executable, "-c", _FAULTS, mode], capture_output=True, text=True, check=True)
+        return int(out.stdout)
+    plain, kept = faults("plain"), faults("kept")
+    assert kept < 1000 and kept < plain / 5, (plain, kept)

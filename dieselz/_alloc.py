@@ -1,0 +1,38 @@
+"""Keep the large blocks a sweep frees for its next chunk (glibc's malloc), standard library only.
+
+glibc's malloc serves a block above its mmap threshold (128 KiB at start, raised as such
+blocks are freed, at most 32 MiB on 64-bit) with a fresh mmap, and returns it to the kernel
+on free. A sweep's chunk allocates and frees temporaries of a few MB thousands of times, so
+their pages are faulted in (and zeroed) again each time: 0.5-0.8 us a design point of system
+time on this project's machine, 6-13 % of the core's time and of a sweep's (measured, bench
+section 7 and ``getrusage``). ``keep_freed_memory`` raises the mmap threshold and the heap's
+trim threshold (mallopt(3): M_MMAP_THRESHOLD, M_TRIM_THRESHOLD) so that such blocks come from
+the heap and go back to it. The heap then keeps its peak: the working set of one chunk per
+process, some tens of MB (``CHUNK_POINTS`` bounds it), never the sweep's size.
+
+A process-wide setting, so the ``sweep`` command makes it, not the library; its worker
+processes, forked, inherit it. Anywhere but glibc (musl, macOS, Windows) it does nothing.
+"""
+
+from __future__ import annotations
+
+_M_TRIM_THRESHOLD = -1         # <malloc.h>
+_M_MMAP_THRESHOLD = -3
+MMAP_THRESHOLD_BYTES = 64 << 20          # above the largest temporary of a 4,096-point chunk
+TRIM_THRESHOLD_BYTES = 256 << 20
+
+
+def keep_freed_memory() -> bool:
+    """Set glibc's thresholds as above; True where they were set."""
+    import sys
+    if not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+    try:
+        mallopt = ctypes.CDLL("libc.so.6").mallopt      # glibc's soname (musl has none such)
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
+    mallopt.restype = ctypes.c_int
+    return bool(mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)) and bool(
+        mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES))
