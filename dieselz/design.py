@@ -263,18 +263,37 @@ def contour_gain(q, b, zeta, theta_lo):
             rest[..., 1] = c[..., 1] - s1 * rest[..., 0]
         for i in range(2, n - 1):
             rest[..., i] = c[..., i] - s1 * rest[..., i - 1] - s0 * rest[..., i - 2]
-        others = poly_roots(rest)
-        slowest_other = np.max(np.abs(others), axis=-1, initial=0.0)
-        ok = valid & np.isfinite(gain) & (gain > 0.0) & (slowest_other < np.abs(z))
+        # the candidate's pair is the slowest mode where R's roots lie inside |z| (Schur-Cohn,
+        # no roots needed); only the chosen candidate's R is solved
+        ok = valid & np.isfinite(gain) & (gain > 0.0) & _roots_inside(rest, np.abs(z))
         k_ok = np.where(ok, gain, np.inf)
         best = np.argmin(k_ok, axis=-1)
         reachable = np.any(ok, axis=-1)
         gain = np.take_along_axis(gain, best[..., None], axis=-1)[..., 0]
         z = np.take_along_axis(z, best[..., None], axis=-1)[..., 0]
-        others = np.take_along_axis(others, best[..., None, None], axis=-2)[..., 0, :]
+        others = poly_roots(np.take_along_axis(rest, best[..., None, None], axis=-2)[..., 0, :])
     nan = np.nan
     return (np.where(reachable, gain, nan), np.where(reachable, z, nan),
             np.where(reachable[..., None], others, nan), reachable)
+
+
+def _roots_inside(desc, radius):
+    """Whether every root of the real polynomials ``desc`` (..., m+1, descending, nonzero
+    leading coefficient) lies strictly inside |x| < ``radius`` (...): the Schur-Cohn test
+    (Jury's table) on p(y) = desc(radius y), one degree down a step, p <- (p - k p*)/y with
+    k = p(0)/lead, stable iff |k| < 1 at every step. False where a coefficient is not finite
+    or the leading one is 0 (as a root finder's NaN roots would be)."""
+    desc = np.asarray(desc, dtype=float)
+    m = desc.shape[-1] - 1
+    with np.errstate(all="ignore"):
+        r = np.asarray(radius, dtype=float)[..., None] ** np.arange(m, -1, -1)     # r^(m-i)
+        a = desc * r
+        inside = last_all(np.isfinite(a)) & (a[..., 0] != 0) & (np.asarray(radius) > 0)
+        for deg in range(m, 0, -1):
+            k = a[..., deg] / a[..., 0]
+            inside &= np.abs(k) < 1.0
+            a = a[..., :deg] - k[..., None] * a[..., deg:0:-1]
+    return inside
 
 
 def poly_from_roots(roots) -> np.ndarray:

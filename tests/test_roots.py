@@ -578,3 +578,24 @@ def test_defective_horizon_of_a_jordan_block_whose_powers_overflow():
                                       injection_delay=inj)
         rows = [chunk for chunk in alone.chunks()]
         assert [str(s) for chunk in rows for s in chunk["status"]] == ["numerically_unreliable"]
+
+
+@pytest.mark.parametrize("degree", [0, 1, 2, 3, 4, 5])
+def test_schur_cohn_roots_inside_is_the_roots_moduli(degree):
+    """``design._roots_inside`` (Schur-Cohn, which ``contour_gain`` asks whether a candidate's
+    pair is the slowest mode) says what the largest root modulus (numpy's roots) says, on
+    random real polynomials and radii, away from ties (1e-9); False for a non-finite or
+    zero-leading row."""
+    from dieselz.design import _roots_inside
+    n = 3000
+    roots = random_roots(degree, "pairs", n) * 10.0 ** RNG.uniform(-2, 1, (n, 1)) if degree else np.zeros((n, 0))
+    desc = from_roots(roots) * RNG.uniform(0.5, 2.0, (n, 1)) if degree else RNG.uniform(0.5, 2.0, (n, 1))
+    largest = np.max(np.abs(roots), axis=-1, initial=0.0)
+    radius = largest * 10.0 ** RNG.uniform(-0.5, 0.5, n) if degree else RNG.uniform(0.1, 2.0, n)
+    clear = np.abs(largest - radius) > 1e-9 * radius
+    got = _roots_inside(desc, radius)
+    assert_array_equal(got[clear], (largest < radius)[clear])
+    assert np.count_nonzero(got) > n // 4 and np.count_nonzero(~got) > (n // 4 if degree else -1)
+    bad = desc[:4].copy()
+    bad[0, -1], bad[1, 0], bad[2, 0] = np.nan, 0.0, np.inf
+    assert not np.any(_roots_inside(bad[:3], radius[:3]))
