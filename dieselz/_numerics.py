@@ -350,6 +350,53 @@ def _deflate(monic, root):
     return q
 
 
+def _real_root(monic, iterations=200):
+    """A real root of monic real polynomials of odd degree (descending, (..., m+1)): Newton's
+    method from 0 kept inside a bracket [lo, hi] with p(lo) < 0 < p(hi), which starts as
+    Fujiwara's bound on the roots' moduli, [-R, R], R = 2 max_k |a_k|^(1/k) (|a_m / 2|^(1/m)
+    for the constant term; within twice the largest modulus), and closes on every step (a
+    step that would leave it bisects instead); done where a step moves x by a few ulps, the
+    bracket is that small, or f(x) = 0."""
+    deg = monic.shape[-1] - 1
+    deriv = monic[..., :-1] * np.arange(deg, 0, -1)
+    k = np.arange(1, deg + 1)
+    scaled = np.abs(monic[..., 1:]) / np.where(k == deg, 2.0, 1.0)
+    with np.errstate(all="ignore"):
+        hi = 2.0 * last_max(scaled ** (1.0 / k))
+        hi = np.where(hi > 0, hi, 1.0)
+        lo = -hi
+        x = np.zeros(hi.shape)
+        eps = np.finfo(float).eps
+        for _ in range(iterations):
+            f = horner(monic, x)
+            lo = np.where(f < 0, x, lo)
+            hi = np.where(f > 0, x, hi)
+            step = x - f / horner(deriv, x)
+            new = np.where(np.isfinite(step) & (step > lo) & (step < hi), step, 0.5 * (lo + hi))
+            done = ((f == 0) | (np.abs(new - x) <= 4.0 * eps * np.abs(x))
+                    | (hi - lo <= 4.0 * eps * np.maximum(np.abs(lo), np.abs(hi))) | ~np.isfinite(f))
+            x = np.where(done, x, new)
+            if np.all(done):
+                break
+    return x
+
+
+def _quintic(monic, batch):
+    """Roots of monic real quintics (descending, (..., 6)): a real root (every real quintic
+    has one, ``_real_root``) and the closed form of the quartic quotient, the root divided
+    out forwards where it is below the roots' geometric mean |a5|^(1/5) in modulus and
+    backwards above it (each stable from its end, Wilkinson, as ``_deflate``). The caller
+    polishes them on the quintic and checks them against the whole polynomial."""
+    x = _real_root(monic)
+    forward = np.abs(x) ** 5 <= np.abs(monic[..., 5])
+    q = np.empty(monic.shape[:-1] + (5,))
+    q[..., 0] = 1.0
+    for k in range(1, 5):
+        q[..., k] = monic[..., k] + x * q[..., k - 1]
+    q = np.where(forward[..., None], q, _deflate(monic, x))
+    return np.concatenate([x[..., None] + 0j, _closed_form(q[..., 1:], batch)], axis=-1)
+
+
 def _conjugate_pairs(roots):
     """Make each complex root's partner its exact conjugate, as a real polynomial's are (and
     as LAPACK returns them): each root with Im < 0 paired with the root with Im > 0 nearest
@@ -460,10 +507,12 @@ def poly_roots_small(desc, guesses=None, exact_pairs=True):
         if work.shape[-1] - 1 > 4:
             if not found:
                 return _companion_roots(desc)
-            # still above degree 4 once the guesses are divided out: the companion matrix of
-            # what is left (a batched eigenvalue call costs some m^3: 3.7 us a 5x5 against
-            # 8.7 us an 8x8), checked against the whole polynomial as the closed forms are
-            raw = _companion_roots(work)
+            # still above degree 4 once the guesses are divided out: a quintic is a real root
+            # and the closed form of its quartic quotient (``_quintic``); anything higher the
+            # companion matrix of what is left (a batched eigenvalue call costs some m^3:
+            # 3.7 us a 5x5 against 8.7 us an 8x8); checked against the whole polynomial as
+            # the closed forms are
+            raw = _quintic(work, batch) if work.shape[-1] == 6 else _companion_roots(work)
         else:
             raw = _closed_form(work[..., 1:], batch)
         head = np.stack(found, axis=-1) if found else np.zeros(batch + (0,), complex)

@@ -599,3 +599,49 @@ def test_schur_cohn_roots_inside_is_the_roots_moduli(degree):
     bad = desc[:4].copy()
     bad[0, -1], bad[1, 0], bad[2, 0] = np.nan, 0.0, np.inf
     assert not np.any(_roots_inside(bad[:3], radius[:3]))
+
+
+@pytest.mark.parametrize("kind", ["uniform", "pairs", "spread", "separated"])
+def test_a_quintic_left_by_a_guess_is_a_real_root_and_a_quartic(kind, monkeypatch):
+    """Degree 6 with a guess at its largest root (as the Ms polynomial of the mean + one-firing
+    loop has v = -1 and the closed loop of a delayed one its cancelled pole): the quintic left
+    is solved as a real root (Newton's method in a closing bracket) and the closed form of its
+    quartic quotient, instead of the 5 x 5 eigenvalue call it replaces; the set is as near the
+    true roots as that call's over the batch (worst and median), and row by row within 10x or
+    1e-11 where the roots are apart; where two are within ~1e-3 of each other (random sets),
+    both are at the cluster's conditioning, and a row of the new path's may be 50x the old's
+    there, within 1e-9 of the largest root (seen: 4e-11 against 1e-12, on 3 of 4,000 rows; the
+    batch's worst was 1e-10 against 1.4e-9). Only rows the check refuses take LAPACK: none
+    of well-separated roots, few of random ones, many where the moduli span 12 decades (the
+    quartic's closed form then fails the check; nothing in dieselz's loops is so spread: no
+    row of 80,000 points of the 5RTA58 on the mean + one-firing loop took it)."""
+    n = 4000
+    rest = random_roots(5, kind, n)
+    big = np.max(np.abs(rest), axis=-1, keepdims=True) * RNG.uniform(1.5, 3.0, (n, 1))
+    roots = np.concatenate([big + 0j, rest], axis=-1)
+    desc = from_roots(roots)
+    calls = []
+    real = _numerics._companion_roots
+    monkeypatch.setattr(_numerics, "_companion_roots", lambda d: calls.append(len(d)) or real(d))
+    fast = poly_roots_small(desc, big * (1.0 + 1e-12))
+    monkeypatch.setattr(_numerics, "_quintic", lambda work, batch: real(work))
+    before = poly_roots_small(desc, big * (1.0 + 1e-12))
+    monkeypatch.undo()
+    scale = np.max(np.abs(roots), axis=-1)
+    e_fast, e_before = matched_error(fast, roots) / scale, matched_error(before, roots) / scale
+    assert np.max(e_fast) <= 2.0 * np.max(e_before) + 1e-12
+    assert np.median(e_fast) <= 2.0 * np.median(e_before) + 1e-15
+    assert np.all(e_fast <= 10.0 * e_before + (1e-11 if kind == "separated" else 1e-9))
+    refused = calls[0] if calls else 0
+    assert refused <= {"separated": 0, "uniform": n // 50, "pairs": n // 50, "spread": n}[kind], refused
+
+
+@pytest.mark.parametrize("degree", [1, 3, 5, 7])
+def test_real_root_of_an_odd_polynomial(degree):
+    """``_numerics._real_root``: a real root of a real polynomial of odd degree, to rounding
+    (|p(x)| within a few ulps of its terms' size), on random ones with roots over six decades."""
+    roots = random_roots(degree, "pairs", 3000) * 10.0 ** RNG.uniform(-3, 3, (3000, 1))
+    desc = from_roots(roots)
+    x = _numerics._real_root(desc)
+    terms = _numerics.horner(np.abs(desc), np.abs(x))
+    assert np.all(np.abs(_numerics.horner(desc, x)) <= 64 * np.finfo(float).eps * terms)
