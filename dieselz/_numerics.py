@@ -350,6 +350,18 @@ def _deflate(monic, root):
     return q
 
 
+def _deflate_forward(monic, root):
+    """The quotient of monic polynomials (real, descending) by (z - root), by forward
+    deflation (synthetic division from the leading coefficient): stable for a root of the
+    smallest modulus (Wilkinson, as ``_deflate``). Its remainder is dropped."""
+    m = monic.shape[-1] - 1
+    q = np.empty(monic.shape[:-1] + (m,))
+    q[..., 0] = monic[..., 0]
+    for k in range(1, m):
+        q[..., k] = monic[..., k] + root * q[..., k - 1]
+    return q
+
+
 def _real_root(monic, iterations=200):
     """A real root of monic real polynomials of odd degree (descending, (..., m+1)): Newton's
     method from 0 kept inside a bracket [lo, hi] with p(lo) < 0 < p(hi), which starts as
@@ -389,11 +401,7 @@ def _quintic(monic, batch):
     polishes them on the quintic and checks them against the whole polynomial."""
     x = _real_root(monic)
     forward = np.abs(x) ** 5 <= np.abs(monic[..., 5])
-    q = np.empty(monic.shape[:-1] + (5,))
-    q[..., 0] = 1.0
-    for k in range(1, 5):
-        q[..., k] = monic[..., k] + x * q[..., k - 1]
-    q = np.where(forward[..., None], q, _deflate(monic, x))
+    q = np.where(forward[..., None], _deflate_forward(monic, x), _deflate(monic, x))
     return np.concatenate([x[..., None] + 0j, _closed_form(q[..., 1:], batch)], axis=-1)
 
 
@@ -443,8 +451,9 @@ def poly_roots_small(desc, guesses=None, exact_pairs=True):
       with different numbers of them are solved apart, so no row depends on its batch).
     - Above degree 4, ``guesses`` (..., k): real, nonzero approximations of roots (e.g. a
       cancelled pole), each polished by a Newton step and divided out, while the degree is
-      above 4; rows whose guess is 0 or not finite take LAPACK. A polynomial still above
-      degree 4 then takes the companion matrix of its quotient, checked as below.
+      above 4; rows whose guess is 0 or not finite take LAPACK. A quotient still above
+      degree 4 is, at degree 5, a real root and a quartic (``_quintic``), and above that the
+      companion matrix's eigenvalues, checked as below.
     - Degrees 1 to 4 in closed form (quadratic formula, Cardano, Ferrari), polished by a
       Newton step kept only where it lowers |f|.
 
