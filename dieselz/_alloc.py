@@ -18,7 +18,9 @@ from __future__ import annotations
 
 _M_TRIM_THRESHOLD = -1         # <malloc.h>
 _M_MMAP_THRESHOLD = -3
-MMAP_THRESHOLD_BYTES = 64 << 20          # above the largest temporary of a 4,096-point chunk
+# the largest glibc accepts (HEAP_MAX_SIZE / 2 on 64-bit; glibc <= 2.34 refuses more), above
+# the largest temporary of a 4,096-point chunk (6 MB)
+MMAP_THRESHOLD_BYTES = 32 << 20
 TRIM_THRESHOLD_BYTES = 256 << 20
 
 
@@ -34,5 +36,6 @@ def keep_freed_memory() -> bool:
         return False
     mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
     mallopt.restype = ctypes.c_int
-    return bool(mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)) and bool(
-        mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES))
+    mmap_set = bool(mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES))
+    trim_set = bool(mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES))
+    return mmap_set and trim_set

@@ -366,9 +366,11 @@ def _real_root(monic, iterations=200):
     """A real root of monic real polynomials of odd degree (descending, (..., m+1)): Newton's
     method from 0 kept inside a bracket [lo, hi] with p(lo) < 0 < p(hi), which starts as
     Fujiwara's bound on the roots' moduli, [-R, R], R = 2 max_k |a_k|^(1/k) (|a_m / 2|^(1/m)
-    for the constant term; within twice the largest modulus), and closes on every step (a
-    step that would leave it bisects instead); done where a step moves x by a few ulps, the
-    bracket is that small, or f(x) = 0."""
+    for the constant term; within twice the largest modulus), and closes on every step: a
+    step that would leave it, or is not under half the step before last (Newton creeping
+    from afar, as on coefficients over 40 decades), bisects instead ("rtsafe", Press et al.,
+    Numerical Recipes, 9.4); done where a step moves x by a few ulps, the bracket is that
+    small, or f(x) = 0."""
     deg = monic.shape[-1] - 1
     deriv = monic[..., :-1] * np.arange(deg, 0, -1)
     k = np.arange(1, deg + 1)
@@ -379,14 +381,20 @@ def _real_root(monic, iterations=200):
         lo = -hi
         x = np.zeros(hi.shape)
         eps = np.finfo(float).eps
+        before_last = last = hi - lo
+        done = np.zeros(hi.shape, bool)
         for _ in range(iterations):
             f = horner(monic, x)
             lo = np.where(f < 0, x, lo)
             hi = np.where(f > 0, x, hi)
             step = x - f / horner(deriv, x)
-            new = np.where(np.isfinite(step) & (step > lo) & (step < hi), step, 0.5 * (lo + hi))
-            done = ((f == 0) | (np.abs(new - x) <= 4.0 * eps * np.abs(x))
-                    | (hi - lo <= 4.0 * eps * np.maximum(np.abs(lo), np.abs(hi))) | ~np.isfinite(f))
+            newton = np.isfinite(step) & (step > lo) & (step < hi) & (np.abs(step - x) < 0.5 * before_last)
+            new = np.where(newton, step, 0.5 * (lo + hi))
+            before_last, last = last, np.abs(new - x)
+            # once done a row stays put, whatever the rest of the batch does (so a row's root
+            # never depends on its batch)
+            done |= ((f == 0) | (np.abs(new - x) <= 4.0 * eps * np.abs(x))
+                     | (hi - lo <= 4.0 * eps * np.maximum(np.abs(lo), np.abs(hi))) | ~np.isfinite(f))
             x = np.where(done, x, new)
             if np.all(done):
                 break

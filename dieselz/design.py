@@ -196,9 +196,9 @@ def contour_gain(q, b, zeta, theta_lo):
     db = b[..., :-1] * np.arange(n - 1, 0, -1)
     slope = -kappa + 1j
 
-    def f(theta, derivative=True):
-        z = np.exp(slope * theta)
-        qz, bz = polyval(q, z), polyval(b, z)
+    def f(theta, derivative=True, rows=slice(None)):
+        z = np.exp(slope[rows] * theta)
+        qz, bz = polyval(q[rows], z), polyval(b[rows], z)
         h = qz * np.conj(bz)
         if not derivative:
             return h, None, z, bz
@@ -211,17 +211,13 @@ def contour_gain(q, b, zeta, theta_lo):
     s = np.linspace(0.0, 1.0, _CONTOUR_POINTS)
     with np.errstate(all="ignore"):
         grid = lo_end[..., None] * (hi_end / lo_end[..., None]) ** s
-        # F on the grid, _GRID_ROWS rows at a time: a chunk's temporaries (4,096 x 96 complex,
-        # 6 MB each) do not stay in the cache, a block's do (measured 5.0 -> 3.5 us a point)
-        flat = grid.reshape(-1, _CONTOUR_POINTS)
-        q2, b2 = q.reshape(-1, n + 1), b.reshape(-1, n)
-        s2 = np.broadcast_to(slope, batch + (1,)).reshape(-1, 1)
-        values = np.empty(flat.shape)
-        for first in range(0, flat.shape[0], _GRID_ROWS):
+        # F on the grid, _GRID_ROWS rows (points of the batch) at a time: a chunk's temporaries
+        # (4,096 x 96 complex, 6 MB each) do not stay in the cache, a block's do (measured
+        # 5.0 -> 3.5 us a point)
+        values = np.empty(grid.shape)
+        for first in range(0, grid.shape[0], _GRID_ROWS):
             block = slice(first, first + _GRID_ROWS)
-            z = np.exp(s2[block] * flat[block])
-            values[block] = (polyval(q2[block], z) * np.conj(polyval(b2[block], z))).imag
-        values = values.reshape(grid.shape)
+            values[block] = f(grid[block], derivative=False, rows=block)[0].imag
         positive = values > 0.0
         change = (positive[..., :-1] != positive[..., 1:]) & np.isfinite(values[..., :-1]) \
             & np.isfinite(values[..., 1:])

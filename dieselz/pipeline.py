@@ -50,9 +50,12 @@ class Evaluation:
 
 
 def evaluate(plant: SampledPlant, ctrl: Controller) -> Evaluation:
-    """Close ``ctrl`` around ``plant`` (one order) and measure it: poles, margins, Ms, step."""
+    """Close the paper's ``ctrl`` around ``plant`` (one order) and measure it: poles, margins,
+    Ms, step. Its zero is the slow pole of the ideal plant, which is the slow pole of every loop
+    of the engine at that period (the delays and the measurement add poles at z = 0 and
+    zeros), so its margins are those of the cancelled loop, as a design's are."""
     loop = close_loop(plant, ctrl)
-    num, den = open_loop(plant, ctrl)
+    num, den = open_loop_cancelled(plant, ctrl)
     return Evaluation(controller=ctrl, loop=loop, margins=margins(num, den, plant.period_s),
                       step=step_metrics(loop, plant.period_s))
 

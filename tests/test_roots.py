@@ -532,6 +532,30 @@ def test_the_cancelled_loop_is_the_open_loop_with_its_pair_divided_out(loop):
             assert abs(at.imag / at.real) <= 1e-12, (loop, periods[i], at)
 
 
+def test_the_papers_design_on_a_loop_is_measured_as_a_design_is():
+    """``paper_design_on_loop`` (the paper's controller judged on each point's loop) takes the
+    cancelled loop too: on an ideal row of a mixed batch it is the row's own design, so its
+    margins are the design's to the last bit (they disagreed by 7e-8 deg at T = 0.18 ms while
+    the design alone had the cancelled form); on a delayed row its gain crossover has |L| = 1
+    to rounding (2.6e-7 off with the full form at T = 0.18 ms)."""
+    periods = np.array([1.8e-4, 2e-3, 0.02, 0.3])
+    for T in periods:
+        d = design_points(**PAPER, speed_measurement=np.array(["instant", "mean"]), computation_delay=np.array([0, 1]),
+                          period_s=np.array([T, T]), compare_paper=True)
+        paper = d.paper_design_on_loop
+        for name in ("gain_margin_db", "phase_margin_deg", "phase_margin_w", "sensitivity_peak"):
+            assert_array_equal(getattr(paper.margins, name)[0], getattr(d.margins, name)[0], err_msg=f"{T} {name}")
+        if np.finfo(np.longdouble).eps > 1e-18:
+            continue                       # no extended precision for the reference here
+        wide = np.longdouble
+        x = wide(paper.margins.phase_margin_w[1])
+        z = (wide(1) + 1j * x) / (wide(1) - 1j * x)
+        n = d.plant.b.shape[-1]
+        big_l = (wide(paper.controller.gain[1]) * np.polyval(d.plant.b[1].astype(wide), z)
+                 / ((z - 1) * (z - wide(d.plant.poles[1, 0])) * z ** (n - 2)))
+        assert abs(abs(big_l) - 1) <= 1e-12, (T, abs(big_l) - 1)
+
+
 def test_last_axis_reductions_on_empty_batches_and_other_dtypes():
     """An empty batch gives an empty result (as numpy's reductions do), also over the last two
     axes, and through poly_roots_small; last_all / last_any read truth values of any dtype."""
@@ -624,6 +648,7 @@ def test_a_quintic_left_by_a_guess_is_a_real_root_and_a_quartic(kind, monkeypatc
     real = _numerics._companion_roots
     monkeypatch.setattr(_numerics, "_companion_roots", lambda d: calls.append(len(d)) or real(d))
     fast = poly_roots_small(desc, big * (1.0 + 1e-12))
+    refused = sum(calls)
     monkeypatch.setattr(_numerics, "_quintic", lambda work, batch: real(work))
     before = poly_roots_small(desc, big * (1.0 + 1e-12))
     monkeypatch.undo()
@@ -632,7 +657,6 @@ def test_a_quintic_left_by_a_guess_is_a_real_root_and_a_quartic(kind, monkeypatc
     assert np.max(e_fast) <= 2.0 * np.max(e_before) + 1e-12
     assert np.median(e_fast) <= 2.0 * np.median(e_before) + 1e-15
     assert np.all(e_fast <= 10.0 * e_before + (1e-11 if kind == "separated" else 1e-9))
-    refused = calls[0] if calls else 0
     assert refused <= {"separated": 0, "uniform": n // 50, "pairs": n // 50, "spread": n}[kind], refused
 
 
