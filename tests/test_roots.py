@@ -484,8 +484,8 @@ def test_the_cancelled_loop_is_the_open_loop_with_its_pair_divided_out(loop):
     the designed loop Kc B(z) / ((z - 1)(z - z_fast) z^(n-2)) evaluated in extended precision
     (an independent evaluation, factored), whose |L| = 1 at the reported gain crossover and
     L is real at the phase crossover, to rounding. The full R B / (P A), its A holding z_slow
-    only to its coefficients' rounding, misses |L| = 1 by up to 6e-10 at T = 2 ms, where
-    z_slow is within 0.002 of the integrator (and 3e-13 at T = 20 ms)."""
+    only to its coefficients' rounding, misses |L| = 1 by up to 6e-10 at T = 1.3 ms, where
+    z_slow is within 0.002 of the integrator."""
     from dieselz import frequency as fr
     kw = dict(LOOPS[loop])
     engine = kw.pop("engine")
