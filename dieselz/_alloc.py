@@ -4,8 +4,8 @@ glibc's malloc serves a block above its mmap threshold (128 KiB at start, raised
 blocks are freed, at most 32 MiB on 64-bit) with a fresh mmap, and returns it to the kernel
 on free. A sweep's chunk allocates and frees temporaries of a few MB thousands of times, so
 their pages are faulted in (and zeroed) again each time: 0.5-0.8 us a design point of system
-time on this project's machine, 6-13 % of the core's time and of a sweep's (measured, bench
-section 7 and ``getrusage``). ``keep_freed_memory`` raises the mmap threshold and the heap's
+time on this project's machine, 6-9 % of the core's time and 12-14 % of a sweep's workers'
+(measured with ``getrusage``). ``keep_freed_memory`` raises the mmap threshold and the heap's
 trim threshold (mallopt(3): M_MMAP_THRESHOLD, M_TRIM_THRESHOLD) so that such blocks come from
 the heap and go back to it. The heap then keeps its peak: the working set of one chunk per
 process, some tens of MB (``CHUNK_POINTS`` bounds it), never the sweep's size.

@@ -471,8 +471,8 @@ def poly_roots_small(desc, guesses=None, exact_pairs=True):
     Every row's root set is then checked against the whole polynomial: rebuilt from the
     roots, each coefficient within ROOTS_BACKWARD_TOL of its natural size. The rows that fail
     (clusters the closed forms lose, guesses that were not roots), and every polynomial above
-    degree 4 that no guess was given for, take the companion matrix's eigenvalues (LAPACK). The check admits a
-    backward error up to ROOTS_BACKWARD_TOL, some 1e3 times what LAPACK reaches at worst; on
+    degree 4 that no guess was given for, take the companion matrix's eigenvalues (LAPACK).
+    The check admits a backward error up to ROOTS_BACKWARD_TOL, some 1e3 times what LAPACK reaches at worst; on
     random batches the closed forms are as near the true roots as LAPACK (tests/test_roots.py),
     at a fraction of its cost where they hold (a batched small eigenvalue call costs about
     1.5 us a 3x3 matrix, 2.5 us a 4x4, 8 us an 8x8).
@@ -484,14 +484,10 @@ def poly_roots_small(desc, guesses=None, exact_pairs=True):
         return np.zeros(batch + (0,), complex)
     if not CLOSED_FORMS or desc.size == 0:
         return _companion_roots(desc)
-
-    def per_row(g):
-        if g is None:
-            return None
-        g = np.asarray(g, dtype=float)
-        return np.broadcast_to(g.reshape(g.shape[:-1] + (-1,)) if g.ndim else g[None],
-                               batch + (g.shape[-1] if g.ndim else 1,))
-    guesses = per_row(guesses)
+    if guesses is not None:
+        guesses = np.asarray(guesses, dtype=float)
+        guesses = np.broadcast_to(guesses.reshape(guesses.shape[:-1] + (-1,)) if guesses.ndim else guesses[None],
+                                  batch + (guesses.shape[-1] if guesses.ndim else 1,))
     # roots at z = 0: the trailing zero coefficients of each row; rows with different numbers of
     # them are solved apart, so that a row's roots never depend on the batch it is in
     flat = desc.reshape(-1, m + 1)

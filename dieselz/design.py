@@ -280,16 +280,32 @@ def _roots_inside(desc, radius):
     k = p(0)/lead, stable iff |k| < 1 at every step. False where a coefficient is not finite
     or the leading one is 0 (as a root finder's NaN roots would be)."""
     desc = np.asarray(desc, dtype=float)
+    radius = np.asarray(radius, dtype=float)
     m = desc.shape[-1] - 1
     with np.errstate(all="ignore"):
-        r = np.asarray(radius, dtype=float)[..., None] ** np.arange(m, -1, -1)     # r^(m-i)
-        a = desc * r
-        inside = last_all(np.isfinite(a)) & (a[..., 0] != 0) & (np.asarray(radius) > 0)
+        # a_i = desc_i radius^(m-i), each row scaled by its largest |a_i| in logarithms, so
+        # that no radius over- or underflows the powers (log radius held within +-1e4: an
+        # infinite radius is one no root reaches)
+        log_r = np.clip(np.log(radius), -1e4, 1e4)[..., None]
+        log_a = np.log(np.abs(desc)) + log_r * np.arange(m, -1, -1)
+        top = np.max(np.where(np.isfinite(log_a), log_a, -np.inf), axis=-1, keepdims=True)
+        a = np.sign(desc) * np.exp(log_a - np.where(np.isfinite(top), top, 0.0))
+        inside = (last_all(np.isfinite(desc)) & (desc[..., 0] != 0) & (radius > 0)
+                  & ~np.isnan(radius) & last_all(np.isfinite(a)))
         for deg in range(m, 0, -1):
             k = a[..., deg] / a[..., 0]
             inside &= np.abs(k) < 1.0
             a = a[..., :deg] - k[..., None] * a[..., deg:0:-1]
     return inside
+
+
+def cancelled_denominator(z_fast, n) -> np.ndarray:
+    """(z - 1)(z - z_fast) z^(n-2), descending, (..., n+1): the paper's loop P A once the PI's
+    zero has cancelled the slow plant pole, for a plant of order n (the delays' poles at 0)."""
+    z_fast = np.asarray(z_fast, dtype=float)
+    q = np.zeros(z_fast.shape + (n + 1,))
+    q[..., 0], q[..., 1], q[..., 2] = 1.0, -(1.0 + z_fast), z_fast
+    return q
 
 
 def poly_from_roots(roots) -> np.ndarray:
@@ -454,9 +470,7 @@ def design_controller(plant: SampledPlant, damping_ratio) -> Controller:
                        & (plant.dc_gain > 0.0))
         b = np.where(degenerate[..., None], np.eye(1, n, n - 1)[0], b)
         # Q(z) = (z - 1)(z - z_fast) z^(n-2): the loop's poles once the slow one is cancelled
-        q = np.zeros(batch + (n + 1,))
-        q[..., 0], q[..., 1], q[..., 2] = 1.0, -(1.0 + z_fast), z_fast
-        q = np.where(degenerate[..., None], np.eye(1, n + 1, 0)[0], q)
+        q = np.where(degenerate[..., None], np.eye(1, n + 1, 0)[0], cancelled_denominator(z_fast, n))
         with np.errstate(divide="ignore"):
             x_fast = -np.log(np.where(degenerate, 0.5, z_fast))
         gain, z_dom, others, reachable = contour_gain(q, b, zeta, _CONTOUR_SPAN * np.minimum(np.pi, x_fast))

@@ -14,6 +14,7 @@ import numpy as np
 
 from ._numerics import (_companion_roots, horner, last_all, last_any, last_argmax, last_argmin, last_max,
                         poly_roots_small, polymul)
+from .design import cancelled_denominator
 
 __all__ = ["Margins", "open_loop", "open_loop_cancelled", "open_loop_at_w", "margins", "sensitivity_peak", "w_to_rad_s"]
 
@@ -56,11 +57,8 @@ def open_loop_cancelled(plant, ctrl):
     built from the plant's poles rather than by dividing A's rounded coefficients by a root
     they hold only to rounding (near z = 1, at T << T2, that dipole made |L| lose digits).
     Descending powers, equal length (n + 1)."""
-    n = plant.b.shape[-1]
     batch = plant.b.shape[:-1]
-    z_fast = plant.poles[..., 0]
-    den = np.zeros(batch + (n + 1,))
-    den[..., 0], den[..., 1], den[..., 2] = 1.0, -(1.0 + z_fast), z_fast
+    den = cancelled_denominator(plant.poles[..., 0], plant.b.shape[-1])
     num = np.concatenate([np.zeros(batch + (1,)), ctrl.r[..., :1] * plant.b], axis=-1)
     return num, den
 

@@ -623,6 +623,14 @@ def test_schur_cohn_roots_inside_is_the_roots_moduli(degree):
     bad = desc[:4].copy()
     bad[0, -1], bad[1, 0], bad[2, 0] = np.nan, 0.0, np.inf
     assert not np.any(_roots_inside(bad[:3], radius[:3]))
+    # radii whose powers radius^degree over- or underflow: far beyond the roots or far inside
+    # them (every root here is nonzero)
+    assert np.all(_roots_inside(desc, radius * 1e200)) and np.all(_roots_inside(desc, np.full(n, np.inf)))
+    tiny = _roots_inside(desc, radius * 1e-200)
+    assert np.all(tiny) if degree == 0 else not np.any(tiny)
+    assert not np.any(_roots_inside(desc, np.zeros(n)))
+    assert _roots_inside(np.array([[1.0, 0, 0, 0, 0, 0]]), np.array([1e-70]))[0]     # z^5: roots at 0
+    assert _roots_inside(np.array([[1.0, -0.5, 0.06]]), np.array([1e200]))[0]
 
 
 @pytest.mark.parametrize("kind", ["uniform", "pairs", "spread", "separated"])
