@@ -702,6 +702,8 @@ def run(argv=None) -> None:
     that went away (``| head``) is quiet, as in the commands; any other failure to write stdout
     is bad output (exit 2), where Python itself would exit 120. (Click's own --help into a
     closed pipe exits 1, as it always did.)"""
+    from ._blas import single_blas_thread
+    single_blas_thread()                 # before any command imports numpy (dieselz._blas)
     try:
         main(args=argv, prog_name="dieselz")
         code = 0

@@ -189,3 +189,47 @@ def test_design_leaves_the_garbage_collector_as_it_found_it(tmp_path):
     assert res.exit_code == 0 and gc.isenabled()
     res = CliRunner().invoke(main, ["design", str(tmp_path / "nope.toml"), "--no-plots"])
     assert res.exit_code == 2 and gc.isenabled()
+
+
+_BLAS_THREADS = """
+import ctypes, sys
+{setup}
+import numpy
+# the OpenBLAS numpy loaded (scipy-openblas names its symbols with a prefix and suffix)
+path = next(line.split()[-1] for line in open('/proc/self/maps') if 'openblas' in line.rsplit('/', 1)[-1])
+lib = ctypes.CDLL(path)
+for name in ('scipy_openblas_get_num_threads64_', 'scipy_openblas_get_num_threads', 'openblas_get_num_threads64_',
+             'openblas_get_num_threads'):
+    if hasattr(lib, name):
+        print(getattr(lib, name)())
+        break
+"""
+
+
+def _blas_threads(setup, env):
+    res = subprocess.run([sys.executable, "-c", _BLAS_THREADS.format(setup=setup)], env=env,
+                         capture_output=True, text=True)
+    if res.returncode or not res.stdout.strip():
+        pytest.skip(f"no OpenBLAS thread count to read here: {res.stderr.strip()[-200:]}")
+    return int(res.stdout)
+
+
+def test_console_script_asks_openblas_for_one_thread(monkeypatch):
+    """``run`` (the console script) sets OPENBLAS_NUM_THREADS=1 before a command imports numpy,
+    unless the user set a thread count; OpenBLAS then starts no pool (dieselz._blas)."""
+    if not sys.platform.startswith("linux") or os.cpu_count() < 2:
+        pytest.skip("needs /proc and two cores to tell one BLAS thread from the default")
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")}
+    assert _blas_threads("", env) > 1                       # OpenBLAS's default: a pool
+    assert _blas_threads("from dieselz._blas import single_blas_thread; single_blas_thread()", env) == 1
+    assert _blas_threads("from dieselz._blas import single_blas_thread; single_blas_thread()",
+                         {**env, "OMP_NUM_THREADS": "2"}) == 2   # the user's setting is kept
+    # run() makes the setting before the command (here a stand-in that reports) imports numpy
+    code = ("import os, sys; from dieselz import cli;"
+            "cli.main = lambda **kw: print(os.environ.get('OPENBLAS_NUM_THREADS'), 'numpy' in sys.modules);"
+            "cli.run([])")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["1", "False"]
+    out = subprocess.run([sys.executable, "-c", code], env={**env, "OPENBLAS_NUM_THREADS": "2"},
+                         capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["2", "False"]
