@@ -146,10 +146,33 @@ def _same_to_rounding(got, want):
     return got == want
 
 
+# Every other float key comes out of LAPACK's and BLAS's arithmetic (the Diophantine solve,
+# the step's state recursion), whose last bits depend on the kernels OpenBLAS picks for the
+# CPU at run time: on the machine that wrote tests/data they were the same bits; on an AMD
+# EPYC with AVX-512 they differ by up to 7.4e-15 relative (the Diophantine r of the 5RTA58
+# at T = 0.05 s), and the overshoot, (peak - final) / final, a difference of nearly equal
+# numbers, by up to 7.2e-14 (the 14RT-flex96C). Strings, flags, counts and None: exact.
+ARITHMETIC_RTOL = 1e-13
+OVERSHOOT_RTOL = 1e-12
+
+
+def _same_arithmetic(got, want, rtol):
+    if isinstance(want, dict):
+        return isinstance(got, dict) and got.keys() == want.keys() and \
+            all(_same_arithmetic(got[k], want[k], rtol) for k in want)
+    if isinstance(want, list):
+        return isinstance(got, list) and len(got) == len(want) and \
+            all(_same_arithmetic(g, w, rtol) for g, w in zip(got, want))
+    if isinstance(want, float) and isinstance(got, float):
+        return got == want or abs(got - want) <= rtol * abs(want)
+    return got == want
+
+
 def test_paper_keys_of_every_report_are_unchanged(tmp_path):
-    """report.json's paper keys for every shipped spec are byte-identical (as JSON values) to
-    those dieselz wrote before the loop was generalised (tests/data, from commit ae93e02);
-    those computed from polynomial roots (FROM_ROOTS) agree to FROM_ROOTS_RTOL."""
+    """report.json's paper keys for every shipped spec are those dieselz wrote before the loop
+    was generalised (tests/data, from commit ae93e02): exact where they are not floats, floats
+    to the rounding of the CPU's BLAS and LAPACK kernels (ARITHMETIC_RTOL), and those
+    computed from polynomial roots (FROM_ROOTS) to FROM_ROOTS_RTOL."""
     golden = json.loads((ROOT / "tests" / "data" / "paper_keys_before_the_loop.json").read_text())
     # The one value changed on purpose: at T = 1.5 s one sample crosses 10 % and 90 %, which
     # was reported as a rise time of 0 s (issue "What a new user tripped over", defect 6).
@@ -166,7 +189,9 @@ def test_paper_keys_of_every_report_are_unchanged(tmp_path):
                 if (section, key) in FROM_ROOTS or (section, None) in FROM_ROOTS:
                     assert _same_to_rounding(rep[section][key], want), f"{name}: {section}.{key}"
                 else:
-                    assert rep[section][key] == want, f"{name}: {section}.{key}"
+                    rtol = OVERSHOOT_RTOL if (section, key) == ("step", "overshoot_pct") else ARITHMETIC_RTOL
+                    assert _same_arithmetic(rep[section][key], want, rtol), \
+                        f"{name}: {section}.{key}: {rep[section][key]!r} != {want!r}"
 
 
 # --- the design on the loop -------------------------------------------------------------

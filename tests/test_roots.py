@@ -601,7 +601,13 @@ def test_defective_horizon_of_a_jordan_block_whose_powers_overflow():
         alone = sw.Sweep.from_options([spec], period=period, measurement=meas, computation_delay=delay,
                                       injection_delay=inj)
         rows = [chunk for chunk in alone.chunks()]
-        assert [str(s) for chunk in rows for s in chunk["status"]] == ["numerically_unreliable"]
+        # Which refusal depends on the CPU's rounding at these periods, far below the engines'
+        # time constants: on the machine that found them the automatic wn search found a wn
+        # whose closed loop then failed the design's own check (numerically_unreliable); on an
+        # AMD EPYC with AVX-512 (OpenBLAS picks other kernels) the first two find none
+        # (no_wn_meets_ms). Either is a documented refusal, no exception and no wrong bound.
+        statuses = [str(s) for chunk in rows for s in chunk["status"]]
+        assert len(statuses) == 1 and statuses[0] in ("numerically_unreliable", "no_wn_meets_ms"), statuses
 
 
 @pytest.mark.parametrize("degree", [0, 1, 2, 3, 4, 5])

@@ -472,6 +472,9 @@ def test_the_readmes_sweeps_in_worker_processes_are_the_same_bytes(tmp_path, mon
                and (i == 0 or argv[i - 1] not in ("--output", "--plot", "--format"))]
         outs = []
         for jobs, chunk in (("1", None), ("2", 16)):
+            # the progress lines come after PROGRESS_AFTER_S of wall time, so on a loaded machine
+            # in one run and not the other: the rest of stderr is compared
+            monkeypatch.setattr(sw, "PROGRESS_AFTER_S", math.inf)
             if chunk is not None:
                 original = sw.Sweep.tasks
                 monkeypatch.setattr(sw.Sweep, "tasks", lambda self, chunk_points=0, _o=original: _o(self, 16))
