@@ -433,12 +433,14 @@ def _run_nonlinear(c: EngineConstants, governor, setpoint_rpm, load_step, t_load
                 if t_out.size:
                     y = sol.y[:, -1]
                 return True
-            if np.size(sol.t):                          # (a list, when it is empty)
-                row(sol.t, sol.y, rack, k1, False)
             end_hit = sol.t_events[0].size > 0
             stall_hit = sol.t_events[1].size > 0
             which = 0 if end_hit else 1 if stall_hit else 2
             theta_e = float(sol.t_events[which][0])
+            t_out = np.asarray(sol.t)                    # (a list, when it is empty)
+            before_event = t_out < theta_e               # an output point on the event itself
+            if np.any(before_event):                     # is the event's own row, below
+                row(t_out[before_event], np.asarray(sol.y)[:, before_event], rack, k1, False)
             y = sol.y_events[which][0].copy()
             injected += c.pump_kg_rad * rack * (theta_e - start)
             if end_hit or stall_hit:

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
@@ -307,6 +307,9 @@ def test_little_overshoot_after_leaving_a_limit(spec, paper):
 
 @settings(max_examples=12)
 @given(step=st.floats(-40.0, 40.0), rack_max=st.floats(0.74, 1.0))
+# hypothesis found it: a 1e-13 rpm step puts the run's end on an output point, which was
+# written twice (the solver's point and the end event's row, the same time)
+@example(step=1e-13, rack_max=1.0)
 def test_rack_stays_in_its_limits_and_energy_balances(spec, paper, step, rack_max):
     sim = simulate(with_rack_max(spec, rack_max), paper, setpoint_step_rpm=step, duration_s=3.0)
     nl = sim.nonlinear
