@@ -291,3 +291,38 @@ def test_sylvester_singular_when_b_shares_a_root(a_roots, b):
     # ... while moving B's roots by ~1e-3 gives a regular (if ill-conditioned) problem.
     _, _, singular, _, _ = solve_diophantine(a, b + np.r_[np.zeros(n - 1), 1e-3], d)
     assert not singular
+
+
+@pytest.mark.parametrize("size", [2, 3, 5, 7])
+def test_free_response_blocks_against_the_plain_recursion(size):
+    """closedloop._error_blocks (the step simulation's blocks, products summed over the
+    rows' last axis) against x(k+1) = A x(k), y(k) = c x(k) one sample at a time, row by row,
+    on random stable matrices with horizons from 0 to several blocks; and a row's samples
+    are the same bits whatever batch it is in (no BLAS call sees the batch)."""
+    from dieselz.closedloop import _error_blocks
+    rng = np.random.default_rng(size)
+    rows = 40
+    a = rng.standard_normal((rows, size, size))
+    a *= (rng.uniform(0.3, 0.999, rows) / np.max(np.abs(np.linalg.eigvals(a)), axis=-1))[:, None, None]
+    e0 = rng.standard_normal((rows, size))
+    c = rng.standard_normal((rows, size))
+    need = rng.integers(0, 140, rows)
+    need[:3] = (0, 1, 33)
+    got = {}
+    for taken, start, dev in _error_blocks(a, e0, c, need):
+        for i, row in enumerate(taken):
+            for j in range(dev.shape[1]):
+                if start + j < need[row]:
+                    got[row, start + j] = dev[i, j]
+    assert set(got) == {(r, k) for r in range(rows) for k in range(need[r])}
+    for r in range(rows):
+        x = e0[r].copy()
+        for k in range(need[r]):
+            want = c[r] @ x
+            assert abs(got[r, k] - want) <= 1e-12 * (np.linalg.norm(c[r]) * np.linalg.norm(e0[r])), (r, k)
+            x = a[r] @ x
+    # a batch of one: the same bits for the row with the longest horizon
+    r = int(np.argmax(need))
+    alone = {(start + j): dev[0, j] for _, start, dev in _error_blocks(a[r:r + 1], e0[r:r + 1], c[r:r + 1],
+                                                                      need[r:r + 1]) for j in range(dev.shape[1])}
+    assert all(alone[k] == got[r, k] for k in range(need[r]))
