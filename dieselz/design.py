@@ -377,6 +377,17 @@ def _solve_equilibrated(M, rhs, solve=True):
     return np.where(singular[..., None], np.nan, y / col), singular
 
 
+def sylvester_system(a, b, alpha):
+    """(S, rhs) of (17) for A(z), B(z) and D(z) = [1, alpha_{2n-2} .. alpha_0] (descending):
+    S @ [p_{n-1} .. p1, r_{n-1} .. r0] = rhs."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    n = b.shape[-1]
+    S, known = sylvester_matrix(a, b)
+    alpha_asc = np.asarray(alpha, dtype=float)[..., ::-1][..., : 2 * n - 1]
+    return S, alpha_asc - known
+
+
 def solve_diophantine(a, b, alpha, solve=True):
     """Solve (17) for P(z), R(z) given D(z) = [1, alpha_{2n-2} .. alpha_0] (descending).
 
@@ -384,12 +395,8 @@ def solve_diophantine(a, b, alpha, solve=True):
     of the points whose Sylvester matrix is singular (A and B share a root), where p, r are NaN.
     ``solve=False``: S, rhs and the mask only (p, r None), for a caller that needs no solution.
     """
-    a = np.asarray(a, dtype=float)
-    b = np.asarray(b, dtype=float)
-    n = b.shape[-1]
-    S, known = sylvester_matrix(a, b)
-    alpha_asc = np.asarray(alpha, dtype=float)[..., ::-1][..., : 2 * n - 1]
-    rhs = alpha_asc - known
+    S, rhs = sylvester_system(a, b, alpha)
+    n = S.shape[-1] // 2 + 1
     x, singular = _solve_equilibrated(S, rhs, solve)
     if not solve:
         return None, None, singular, S, rhs
@@ -440,7 +447,7 @@ def solve_diophantine_integral(a, b, chosen):
     return p, r, x[..., -1], singular
 
 
-def design_controller(plant: SampledPlant, damping_ratio) -> Controller:
+def design_controller(plant: SampledPlant, damping_ratio, cross_check: bool = True) -> Controller:
     """Design the PI governor of (30)-(34) for every point of the batch (plants of one order n).
 
     The dominant pair comes from the root locus of the cancelled loop at the target damping
@@ -449,8 +456,14 @@ def design_controller(plant: SampledPlant, damping_ratio) -> Controller:
     the last pole z3 unknown, z3 returning the slow plant pole. For n > 2 the PI is the
     minimal-order solution times z^(n-2): (15)-(17) with the closed-loop poles of the PI and
     n - 2 more at z = 0 return P(z) = (z - 1) z^(n-2), R(z) = (r0 z + r1) z^(n-2). The
-    Sylvester matrix of (17) at those poles is kept for the report, and its singularity (a
-    plant zero on a plant pole) refuses the point.
+    Sylvester matrix of (17) at those poles is kept for the report, and for n = 2 its
+    singularity (a plant zero on a plant pole) refuses the point.
+
+    ``cross_check=False``: for n > 2, where the Diophantine solution is only the report's
+    cross-check of (30) (nothing else reads it), leave ``diophantine_r`` and
+    ``diophantine_z3`` NaN instead of solving for them (a sweep writes no report). With the
+    Sylvester flags that n > 2 never reads, no longer computed either, that was 8 % of a design
+    point's instructions on the mean-speed + one-firing loop. For n = 2 the status needs both.
     """
     b = plant.b
     n = b.shape[-1]
@@ -478,7 +491,10 @@ def design_controller(plant: SampledPlant, damping_ratio) -> Controller:
     pair = np.where(reachable[..., None], np.stack([z_dom, np.conj(z_dom)], axis=-1), 0.0)
     origin = np.zeros(batch + (n - 2,), complex)
     chosen = np.concatenate([pair, others, origin], axis=-1)
-    _, r_dio, z3, singular_int = solve_diophantine_integral(plant.a, b, poly_from_roots(chosen))
+    if n == 2 or cross_check:
+        _, r_dio, z3, singular_int = solve_diophantine_integral(plant.a, b, poly_from_roots(chosen))
+    else:
+        r_dio, z3 = np.full(batch + (n,), np.nan), np.full(batch, np.nan)
     # The controller itself is (30) as designed: Kc (z - z_slow)/(z - 1), so that the zero sits
     # on the slow pole and the integrator on z = 1 exactly; the Diophantine solution, which
     # agrees to rounding (its z3 is the slow pole), is reported beside it. In z-coefficients
@@ -488,7 +504,10 @@ def design_controller(plant: SampledPlant, damping_ratio) -> Controller:
     r = np.stack([gain, -gain * z_slow], axis=-1)
     # (32): the closed-loop poles, and (17)'s matrix and right-hand side at them.
     target = np.concatenate([pair, others, z_slow[..., None] + 0j, origin], axis=-1)
-    _, _, singular, S, rhs = solve_diophantine(plant.a, b, poly_from_roots(target), solve=False)
+    if n == 2:
+        _, _, singular, S, rhs = solve_diophantine(plant.a, b, poly_from_roots(target), solve=False)
+    else:                                 # (17)'s singularity refuses nothing for n > 2 (below)
+        S, rhs = sylvester_system(plant.a, b, poly_from_roots(target))
     status = np.full(batch, "ok", dtype="<U24")
     with np.errstate(invalid="ignore"):
         no_cancel = ~(z_slow < 1.0)       # an integrator (z = 1) or an unstable pole: nothing to cancel

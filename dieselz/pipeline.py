@@ -10,7 +10,7 @@ go through the same stages as one batch, and the results are put back in row ord
 from __future__ import annotations
 
 from dataclasses import dataclass, fields, replace
-from functools import cached_property
+from functools import cached_property, partial
 
 import numpy as np
 
@@ -167,7 +167,7 @@ def automatic_wn(plant: SampledPlant, zeta, kappa, ms_max):
     return np.where(found, lo / T, np.nan), np.where(found, limit, "none")
 
 
-def _design_stages(plant: SampledPlant, zeta, place=None, wn=None, kappa=None, ms_max=None):
+def _design_stages(plant: SampledPlant, zeta, place=None, wn=None, kappa=None, ms_max=None, cross_check=True):
     """Design and evaluate on plants of one order (and one method); returns an Evaluation."""
     if place is not None and np.all(place):
         auto = ~np.isfinite(wn)
@@ -180,7 +180,7 @@ def _design_stages(plant: SampledPlant, zeta, place=None, wn=None, kappa=None, m
         ctrl = replace(ctrl, status=np.where(auto & ~np.isfinite(wn), "no_wn_meets_ms", ctrl.status),
                        wn_limit=limit)
     else:
-        ctrl = design_controller(plant, zeta)
+        ctrl = design_controller(plant, zeta, cross_check)
     loop = close_loop(plant, ctrl)
     # Never call a point "ok" whose own closed loop is unstable or off the target damping
     # (possible only far outside the model's time scales, where rounding takes over).
@@ -280,7 +280,7 @@ def design_points(*, cylinders, stroke, rpm, power_kw, fuel_rate_kg_s, rack, ine
                   damping_ratio=0.7, period_s=None, injection_delay_deg=0.0,
                   speed_measurement="instant", computation_delay=0, load_exponent=3.0,
                   method="cancel", natural_frequency_rad_s=np.nan, max_sensitivity=1.6, droop_pct=0.0,
-                  friction_torque_nm=0.0, spec=None, compare_paper=False) -> Design:
+                  friction_torque_nm=0.0, spec=None, compare_paper=False, cross_check=True) -> Design:
     """Run (1)-(38) for a batch of operating points (all arguments broadcast to one 1-D shape).
 
     ``period_s`` None (or NaN entries) means the firing interval. ``injection_delay_deg``
@@ -289,6 +289,8 @@ def design_points(*, cylinders, stroke, rpm, power_kw, fuel_rate_kg_s, rack, ine
     the paper's. Points that cannot be designed carry their reason in ``status`` and NaN in
     the fields that depend on it. ``compare_paper``: also evaluate the controller of the
     paper's ideal loop on each point's loop (``Design.paper_design_on_loop``).
+    ``cross_check=False``: skip the report's Diophantine cross-check of the delayed loops'
+    designs (``design.design_controller``), for callers that write no report (a sweep).
     """
     args = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, dtype=float)) for v in (
         cylinders, stroke, rpm, power_kw, fuel_rate_kg_s, rack, inertia_kgm2,
@@ -304,7 +306,8 @@ def design_points(*, cylinders, stroke, rpm, power_kw, fuel_rate_kg_s, rack, ine
     model, firing, overridden, plant, too_high = _loop_plants(
         cyl, strk, rpm_, pkw, mf, rk, J, eta, alpha, k_load, period, inj_deg, measurement, delay, friction)
     T = plant.period_s
-    ev = _by_order(plant, _design_stages, zeta, place, wn, kappa, ms_max, key=place)
+    ev = _by_order(plant, partial(_design_stages, cross_check=cross_check), zeta, place, wn, kappa, ms_max,
+                   key=place)
     if np.any(too_high):
         ev = replace(ev, controller=replace(ev.controller, status=np.where(
             too_high, "plant_order_too_high", ev.controller.status)))

@@ -497,7 +497,7 @@ def design_chunk(spec: Spec, values: dict, count: int) -> dict[str, np.ndarray]:
     """The rows of ``count`` points of ``spec`` at the swept ``values`` (column -> array)."""
     out, kw = _inputs(spec, values, count)
     load, rack, zeta = values.get("load"), kw["rack"], kw["damping_ratio"]
-    res = design_points(**kw)
+    res = design_points(**kw, cross_check=False)     # no report: no Diophantine cross-check
     status = np.broadcast_to(res.status, (count,))
     if load is not None:
         status = np.where(np.asarray(rack) > FULL_RACK, "rack_above_full", status)

@@ -528,3 +528,39 @@ def test_rack_statistics_are_of_the_rack_in_force():
     took_effect = np.concatenate([[s.engine.rack], sim.nonlinear.firing_rack[:-2]])
     assert sim.rack_high_reached == took_effect.max()
     assert sim.rack_low_reached == took_effect.min()
+
+
+def test_a_design_without_the_cross_check_is_the_same_design():
+    """design_points(cross_check=False) (the sweep's call) leaves out only the report's
+    Diophantine cross-check of the delayed loops (diophantine_r, diophantine_z3: NaN there):
+    every other field of a batch of several loop orders and both methods is the same bits,
+    and the ideal loop (n = 2, whose status reads the Diophantine) keeps its cross-check."""
+    from dataclasses import fields as dc_fields
+
+    from dieselz.pipeline import design_points
+    e = load_spec(SPEC).engine
+    kw = dict(cylinders=e.cylinders, stroke=e.stroke, rpm=e.rpm, power_kw=e.power_kw,
+              fuel_rate_kg_s=e.fuel_rate_kg_s, rack=e.rack, inertia_kgm2=e.inertia_kgm2,
+              period_s=np.array([0.05, 0.1043, 0.3, 0.1043, 0.2, 0.1043, 0.1043, 0.05]),
+              speed_measurement=np.array(["instant", "mean", "mean", "instant", "instant", "mean", "instant", "mean"]),
+              computation_delay=np.array([0, 1, 0, 2, 1, 1, 0, 2]),
+              injection_delay_deg=np.array([0.0, 0.0, 30.0, 0.0, 0.0, 0.0, 100.0, 0.0]),
+              method=np.array(["cancel"] * 5 + ["place"] * 3),
+              natural_frequency_rad_s=np.array([np.nan] * 5 + [1.0, 0.8, 1.2]))
+    full, lean = design_points(**kw), design_points(**kw, cross_check=False)
+    order = np.asarray(full.plant.order)
+    assert set(order.tolist()) >= {2, 3, 4, 5} and np.all(full.status == "ok")
+
+    def same(a, b, path):
+        for f in dc_fields(a):
+            x, y = getattr(a, f.name), getattr(b, f.name)
+            if hasattr(x, "__dataclass_fields__"):
+                same(x, y, f"{path}.{f.name}")
+            elif f"{path}.{f.name}" in (".controller.diophantine_r", ".controller.diophantine_z3"):
+                delayed = (order > 2) & (np.asarray(full.controller.method) == "cancel")
+                computed = np.isfinite(x[delayed]).reshape(int(delayed.sum()), -1)   # (padded to the widest)
+                assert np.all(np.isnan(y[delayed])) and np.all(computed[:, :2]), f.name
+                np.testing.assert_array_equal(x[~delayed], y[~delayed], err_msg=f.name)
+            elif isinstance(x, np.ndarray):
+                np.testing.assert_array_equal(x, y, err_msg=f"{path}.{f.name}")
+    same(full, lean, "")
