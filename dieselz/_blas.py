@@ -3,9 +3,11 @@
 numpy's and scipy's OpenBLAS start a pool of threads, one per core, when the library is
 loaded, and the pool's threads wait for work by spinning. dieselz's matrices are 2x2 to
 about 8x8 in batches, which OpenBLAS never splits across threads (LAPACK's batched calls in
-numpy run one matrix at a time), so the pool only costs: on this project's 2-core machine,
-``import numpy`` took 0.16 s of wall and 0.24 s of CPU with it and 0.11 s and 0.09 s without,
-and ``dieselz design --no-plots`` 0.30 s against 0.20 s (medians, measured side by side).
+numpy run one matrix at a time), so the pool only costs CPU: on this project's 2-core
+machine ``import numpy`` took 273-283 ms of CPU with it and 164-182 ms without (perf stat,
+10 runs each, interleaved), in the same wall time, 0.17-0.19 s; ``dieselz design
+--no-plots`` 0.1 s less CPU, its wall time on an idle machine unchanged. The other core is
+then free for whatever else runs (the second sweep worker, another dieselz).
 
 OpenBLAS reads its thread count once, at load, from OPENBLAS_NUM_THREADS, else
 GOTO_NUM_THREADS, else OMP_NUM_THREADS (OpenBLAS's ``openblas_read_env``). So the console
