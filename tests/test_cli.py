@@ -217,7 +217,7 @@ def _blas_threads(setup, env):
 def test_console_script_asks_openblas_for_one_thread(monkeypatch):
     """``run`` (the console script) sets OPENBLAS_NUM_THREADS=1 before a command imports numpy,
     unless the user set a thread count; OpenBLAS then starts no pool (dieselz._blas)."""
-    if not sys.platform.startswith("linux") or os.cpu_count() < 2:
+    if not sys.platform.startswith("linux") or len(os.sched_getaffinity(0)) < 2:   # OpenBLAS's pool size
         pytest.skip("needs /proc and two cores to tell one BLAS thread from the default")
     env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")}
     assert _blas_threads("", env) > 1                       # OpenBLAS's default: a pool

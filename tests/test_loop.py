@@ -147,13 +147,15 @@ def _same_to_rounding(got, want):
 
 
 # Every other float key comes out of LAPACK's and BLAS's arithmetic (the Diophantine solve,
-# the step's state recursion), whose last bits depend on the kernels OpenBLAS picks for the
-# CPU at run time: on the machine that wrote tests/data they were the same bits; on an AMD
-# EPYC with AVX-512 they differ by up to 7.4e-15 relative (the Diophantine r of the 5RTA58
-# at T = 0.05 s), and the overshoot, (peak - final) / final, a difference of nearly equal
-# numbers, by up to 7.2e-14 (the 14RT-flex96C). Strings, flags, counts and None: exact.
+# the closed loop), whose last bits depend on the kernels OpenBLAS picks for the CPU at run
+# time: on the machine that wrote tests/data they were the same bits; on an AMD EPYC with
+# AVX-512 they differ by up to 7.4e-15 relative (the Diophantine r of the 5RTA58 at
+# T = 0.05 s), the overshoot by 5e-15. The overshoot, (peak - final) / final, a difference of
+# nearly equal numbers, also moved when the step's recursion went from matmul to elementwise
+# sums (another order of summation): by up to 7.2e-14 relative (the 14RT-flex96C; 2.8x
+# below OVERSHOOT_RTOL). Strings, flags, counts and None: exact.
 ARITHMETIC_RTOL = 1e-13
-OVERSHOOT_RTOL = 1e-12
+OVERSHOOT_RTOL = 2e-13
 
 
 def _same_arithmetic(got, want, rtol):
