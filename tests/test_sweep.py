@@ -565,7 +565,7 @@ if sys.argv[1] == "kept":
     assert keep_freed_memory()
 from dieselz.pipeline import design_points
 kw = dict(cylinders=5, stroke=2, rpm=123.0, power_kw=6600.0, fuel_rate_kg_s=0.3833, rack=0.82,
-          inertia_kgm2=68503.8, speed_measurement="mean", computation_delay=1)
+          inertia_kgm2=68503.8, cross_check=False)        # as the sweep calls it (sweep.design_chunk)
 T = np.linspace(0.02, 0.6, 4096)
 design_points(**kw, period_s=T)
 before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
@@ -579,8 +579,11 @@ print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
 def test_the_sweep_keeps_freed_chunk_memory_instead_of_faulting_it_in_again():
     """``_alloc.keep_freed_memory`` (called by the sweep command): after it, designing a
     4,096-point chunk again takes its temporaries from the heap, where glibc's default mmaps
-    and unmaps them each time (page faults counted by getrusage, in a fresh process: about
-    20,000 for three chunks before, under 100 after, on this project's machine)."""
+    and unmaps them each time (page faults counted by getrusage, in a fresh process, for three
+    chunks of the ideal loop: 6,900-8,600 with glibc's default, 59-74 after, on this project's
+    machine). The ideal loop, the sweep's usual one: on the mean-speed + one-firing loop,
+    since the step simulation's products are elementwise, the default faults less (1,100 to
+    6,700 by the call), and a fresh pytest process has been seen to fault 227 times after."""
     def faults(mode):
         out = subprocess.run([sys.executable, "-c", _FAULTS, mode], capture_output=True, text=True, check=True)
         return int(out.stdout)
