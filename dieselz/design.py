@@ -396,7 +396,7 @@ def solve_diophantine(a, b, alpha, solve=True):
     ``solve=False``: S, rhs and the mask only (p, r None), for a caller that needs no solution.
     """
     S, rhs = sylvester_system(a, b, alpha)
-    n = S.shape[-1] // 2 + 1
+    n = np.shape(b)[-1]
     x, singular = _solve_equilibrated(S, rhs, solve)
     if not solve:
         return None, None, singular, S, rhs
