@@ -7,11 +7,17 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
+# An editable install compiles no bytecode, and where PYTHONDONTWRITEBYTECODE is set Python
+# then compiles dieselz's 8,000 lines again in every process (50-60 ms of a `dieselz design`).
+# pip compiles a regular install's modules at install time; this does the same for dieselz.
+BYTECODE = $(BIN)/python -m compileall -q dieselz
+
 .PHONY: demo test test-deep bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[test]'
+	$(BYTECODE)
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -26,7 +32,9 @@ test-deep: $(STAMP)
 	DIESELZ_DEEP=1 $(BIN)/python -m pytest -q
 
 bench: $(STAMP)
+	$(BYTECODE)
 	$(BIN)/python bench/bench_sweep.py $(BENCH_ARGS)
 
 clean:
 	rm -rf $(VENV) out build *.egg-info
+	find dieselz -name __pycache__ -prune -exec rm -rf {} +

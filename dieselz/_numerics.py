@@ -11,7 +11,8 @@ from math import factorial
 
 import numpy as np
 
-__all__ = ["exp_dd1", "exp_dd", "exp_dd2", "exp_phi2", "exp_dd3", "polymul", "horner", "polyval", "expand_roots", "poly_roots_small"]
+__all__ = ["exp_dd1", "exp_dd", "exp_dd2", "exp_phi2", "exp_dd3", "polymul", "horner", "polyval", "expand_roots", "poly_roots_small",
+           "distinct_ints"]
 
 
 def exp_dd1(a):
@@ -89,6 +90,19 @@ def polymul(x, y):
     for i in range(nx):
         out[i:i + ny] += xt[i] * yt
     return np.ascontiguousarray(out.T)
+
+
+def distinct_ints(values):
+    """The distinct values of an integer array, ascending: ``np.unique`` without its first
+    call's import of ``numpy.ma`` (numpy 2.4 checks for a masked array), 14-18 ms of every
+    ``dieselz design --no-plots`` process."""
+    s = np.sort(np.ravel(values))
+    if s.size < 2:
+        return s
+    keep = np.empty(s.size, bool)
+    keep[0] = True
+    np.not_equal(s[1:], s[:-1], out=keep[1:])
+    return s[keep]
 
 
 def _batch_last(x, batch):
@@ -493,7 +507,7 @@ def poly_roots_small(desc, guesses=None, exact_pairs=True):
     flat = desc.reshape(-1, m + 1)
     zero = flat[:, ::-1] == 0.0
     zeros = np.where(last_all(zero[:, :m]), m, last_argmin(zero[:, :m]))
-    counts = np.unique(zeros)
+    counts = distinct_ints(zeros)
     if counts.size > 1:
         out = np.empty((flat.shape[0], m), complex)
         g_flat = None if guesses is None else guesses.reshape(flat.shape[0], -1)

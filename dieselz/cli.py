@@ -12,7 +12,6 @@ import contextlib
 import errno
 import os
 import sys
-import traceback
 import warnings
 
 import click
@@ -75,6 +74,7 @@ class _Group(click.Group):
                 # not a bug: a full disk (or quota, or an I/O error) under stdout or a file
                 ctx.exit(_cannot_write(exc))
             if (ctx.obj or {}).get("debug") or os.environ.get("DIESELZ_DEBUG"):
+                import traceback
                 traceback.print_exc()
             _err(f"dieselz: internal error (a bug, please report it): {type(exc).__name__}: {exc}"
                  + ("" if (ctx.obj or {}).get("debug") else "  [--debug shows the traceback]"))
@@ -243,12 +243,11 @@ class _staged:
         self.out_dir, self.outputs = out_dir, outputs
 
     def __enter__(self):
-        import tempfile
-        self.path = tempfile.mkdtemp(prefix=".dieselz-", dir=self.out_dir)
+        from .files import make_hidden_dir
+        self.path = make_hidden_dir(self.out_dir)
         return self
 
     def __exit__(self, exc_type, exc, tb):
-        import shutil
         try:
             if exc_type is None:
                 made = set(os.listdir(self.path))
@@ -259,7 +258,11 @@ class _staged:
                     elif os.path.isfile(target):
                         os.unlink(target)
         finally:
-            shutil.rmtree(self.path, ignore_errors=True)
+            try:
+                os.rmdir(self.path)                # empty: every output was moved into place
+            except OSError:
+                import shutil
+                shutil.rmtree(self.path, ignore_errors=True)
         return False
 
 

@@ -16,12 +16,8 @@ import io
 import os
 import re
 import stat
-import tempfile
 
-__all__ = ["atomic_writer", "write_text", "write_bytes", "detach"]
-
-_UMASK = os.umask(0)
-os.umask(_UMASK)
+__all__ = ["atomic_writer", "write_text", "write_bytes", "detach", "make_hidden_dir"]
 
 
 # The names of the process's own file descriptors (Linux and the BSDs).
@@ -40,9 +36,8 @@ def atomic_writer(path, mode="w", encoding="utf-8", newline=None):
         return
     path = os.path.realpath(path)
     directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=directory)
+    fd, tmp = _create_beside(directory, os.path.basename(path))
     try:
-        os.chmod(tmp, 0o666 & ~_UMASK)     # mkstemp makes 0600; outputs get the usual mode
         kwargs = {} if "b" in mode else {"encoding": encoding, "newline": newline}
         with os.fdopen(fd, mode, **kwargs) as fh:
             yield fh
@@ -53,6 +48,35 @@ def atomic_writer(path, mode="w", encoding="utf-8", newline=None):
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
+
+
+# tempfile.mkstemp's flags (O_EXCL: never an existing file or link), without importing
+# tempfile, whose imports (shutil, random) are 6 ms of every process
+_CREATE = os.O_RDWR | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
+
+
+def _unused_name(directory, make, prefix, suffix=""):
+    """``make(path)`` for a new random name ``directory/prefix XXXXXXXXXXXX suffix``, retried
+    while the name exists (mkstemp's and mkdtemp's way): (its value, path)."""
+    for _ in range(100):
+        path = os.path.join(directory, f"{prefix}{os.urandom(6).hex()}{suffix}")
+        try:
+            return make(path), path
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"no unused temporary name {prefix}...{suffix} in {directory}")
+
+
+def _create_beside(directory, name):
+    """A new file ``directory/.name.XXXXXXXXXXXX.tmp``, created exclusively, with the usual mode
+    of an output (0666 less the umask): (descriptor, path)."""
+    return _unused_name(directory, lambda p: os.open(p, _CREATE, 0o666), f".{name}.", ".tmp")
+
+
+def make_hidden_dir(directory, prefix=".dieselz-"):
+    """A new private (0700) directory ``directory/prefix XXXXXXXXXXXX``, as tempfile.mkdtemp
+    makes: its path."""
+    return _unused_name(directory, lambda p: os.mkdir(p, 0o700), prefix)[1]
 
 
 def detach(stream) -> None:

@@ -12,7 +12,7 @@ from math import comb
 
 import numpy as np
 
-from ._numerics import (_companion_roots, horner, last_all, last_any, last_argmax, last_argmin, last_max,
+from ._numerics import (_companion_roots, distinct_ints, horner, last_all, last_any, last_argmax, last_argmin, last_max,
                         poly_roots_small, polymul)
 from .design import cancelled_denominator
 
@@ -121,7 +121,7 @@ def _positive_real_roots(asc, guesses=0):
     safe = np.where(finite[..., None], desc, np.eye(1, deg + 1, 0)[0])
     counts = np.broadcast_to(np.asarray(guesses, dtype=int), batch)
     roots = np.empty(batch + (deg,), complex)
-    for count in np.unique(counts):                # rows apart by their factor count
+    for count in distinct_ints(counts):                # rows apart by their factor count
         rows = counts == count
         roots[rows] = poly_roots_small(safe[rows], np.full((np.count_nonzero(rows), count), -1.0) if count else None,
                                        exact_pairs=False)

@@ -14,6 +14,7 @@ from functools import cached_property, partial
 
 import numpy as np
 
+from ._numerics import distinct_ints
 from .closedloop import (ClosedLoop, LoadStepMetrics, StepMetrics, close_loop, load_step_metrics, modal_system,
                          step_metrics)
 from .design import VERIFY_DAMPING_TOL, Controller, design_controller, design_place
@@ -85,7 +86,7 @@ def _by_order(plant: SampledPlant, fn, *row_args, key=None):
     of ``key``, e.g. the method), merged back into row order."""
     order = np.ravel(plant.order)
     code = order if key is None else order * 2 + np.ravel(key)
-    orders = np.unique(code)
+    orders = distinct_ints(code)
     if orders.size == 1:
         return fn(plant.take(np.arange(order.size)), *row_args)
     groups = [np.nonzero(code == n)[0] for n in orders]

@@ -5,13 +5,14 @@ previous run is either left intact or replaced whole; a re-run overwrites cleanl
 
 Tests run as root in CI, where chmod does not stop writes, so an unwritable directory is made
 three other ways as well: a path under a regular file, a path under /proc, and a patched
-tempfile.mkstemp that raises EACCES. A full disk is a patched os.fdopen whose file writes part
+creation of the temporary file (dieselz.files._create_beside, mkstemp's way) that raises EACCES. A full disk is a patched os.fdopen whose file writes part
 of the data and then raises ENOSPC, or a patched os.fsync raising ENOSPC.
 """
 
 import errno
 import json
 import os
+import stat
 from pathlib import Path
 
 import pytest
@@ -97,9 +98,26 @@ def test_unwritable_directory_by_eacces(tmp_path, monkeypatch):
     def refuse(*args, **kwargs):
         raise PermissionError(errno.EACCES, os.strerror(errno.EACCES))
 
-    monkeypatch.setattr(dieselz.files.tempfile, "mkstemp", refuse)
+    monkeypatch.setattr(dieselz.files, "_create_beside", refuse)
     assert_clean(design(out, "--no-plots"), f"cannot write into {out}: Permission denied")
     assert snapshot(out) == before
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077, 0o002])
+def test_outputs_have_the_usual_mode_and_no_temporary_is_left(tmp_path, umask):
+    """Outputs are made as `open` makes a file (0666 less the umask), though written through an
+    exclusively created temporary file and a private (0700) staging directory; none of the
+    two is left."""
+    out = tmp_path / "out"
+    old = os.umask(umask)
+    try:
+        assert design(out).exit_code == 0
+        assert design(out).exit_code == 0                  # a re-run: every file replaced
+    finally:
+        os.umask(old)
+    assert sorted(os.listdir(out)) == sorted(PLOTS + REPORTS)
+    for name in PLOTS + REPORTS:
+        assert stat.S_IMODE(os.stat(out / name).st_mode) == 0o666 & ~umask, name
 
 
 def test_an_existing_report_that_is_a_directory(tmp_path):

@@ -350,6 +350,19 @@ def test_last_axis_reductions_are_numpys(shape):
             assert_array_equal(_numerics.last_max(a, axes=2), np.max(a, axis=(-2, -1)))
 
 
+@pytest.mark.parametrize("shape", [(0,), (1,), (2,), (7, 3), (4096,)])
+def test_distinct_ints_is_numpys_unique(shape):
+    """``_numerics.distinct_ints`` (the batch's orders and factor counts) is ``np.unique``:
+    values, order and dtype, on empty, single, tied, negative and extreme integers."""
+    rng = np.random.default_rng(len(shape) + sum(shape))
+    for dtype, pool in ((np.int64, [0, 2, 3, -1, 5, 2**62, -(2**62)]), (np.intp, [0, 1, 4]), (np.int8, [-128, 0, 127])):
+        for _ in range(10):
+            a = rng.choice(np.array(pool, dtype), size=shape)
+            got, want = _numerics.distinct_ints(a), np.unique(a)
+            assert got.dtype == want.dtype
+            assert_array_equal(got, want)
+
+
 def _polymul_row_by_row(x, y):
     """The convolution as dieselz wrote it before the batch-last layout."""
     out = np.zeros(np.broadcast_shapes(x.shape[:-1], y.shape[:-1]) + (x.shape[-1] + y.shape[-1] - 1,))
