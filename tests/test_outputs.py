@@ -263,3 +263,41 @@ def test_rerun_overwrites_cleanly(tmp_path, new_run):
         assert json.loads((out / "report.json").read_text()) == rep
         assert sorted(os.listdir(out)) == sorted(REPORTS + PLOTS)
     assert snapshot(out) == new                            # the last run is the default damping
+
+
+def test_ctrl_c_while_the_figures_are_drawn(tmp_path):
+    """Ctrl-C (SIGINT to the whole process group, as a terminal sends it) while the figures
+    are drawn in the command and its forked child: exit 130, "interrupted", the previous
+    run's files intact, and no process of the command left behind."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    out = tmp_path / "out"
+    assert design(out, "--damping", "0.6").exit_code == 0
+    old = snapshot(out)
+    dieselz = Path(sys.executable).with_name("dieselz")
+    cmd = [str(dieselz)] if dieselz.exists() else [sys.executable, "-m", "dieselz"]
+    proc = subprocess.Popen(cmd + ["design", str(SPEC), "--out", str(out)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    children = f"/proc/{proc.pid}/task/{proc.pid}/children"
+    deadline = time.monotonic() + 60
+    while proc.poll() is None and time.monotonic() < deadline:   # until the drawing child exists
+        try:
+            with open(children) as fh:
+                if fh.read().split():
+                    break
+        except FileNotFoundError:
+            pytest.skip("no /proc/PID/task/PID/children on this kernel")
+        time.sleep(0.002)
+    if proc.poll() is not None:
+        pytest.skip("the command ended before its drawing child was seen")
+    time.sleep(0.1)                                               # into the drawing (0.5 s or more)
+    os.killpg(proc.pid, signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, (proc.returncode, stderr)
+    assert "dieselz: interrupted" in stderr and "Traceback" not in stderr and stdout == ""
+    assert snapshot(out) == old
+    time.sleep(0.2)
+    with pytest.raises(ProcessLookupError):                       # nobody left in its group
+        os.killpg(proc.pid, 0)

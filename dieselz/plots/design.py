@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import os
+import signal
 from pathlib import Path
 
 import matplotlib
@@ -674,16 +675,81 @@ def _draw_png(job):
 
 
 def _draw_pngs(jobs):
-    """``_draw_png`` of each of ``jobs``, in order (one worker's share)."""
+    """``_draw_png`` of each of ``jobs``, in order (one process's share)."""
     return [_draw_png(job) for job in jobs]
+
+
+_INTERRUPTED = 130               # the child's exit status after a Ctrl-C (the shell's 128 + SIGINT)
+
+
+def _fork_drawing(jobs):
+    """Fork a child that draws ``jobs`` (``_draw_pngs``) and sends back the list of their PNGs
+    (or exceptions) pickled through a pipe; returns ``(pid, read_fd)`` for ``_collect``. The
+    child ends with ``os._exit``: nothing of this process (buffers, atexit) runs twice."""
+    import pickle
+    read_fd, write_fd = os.pipe()
+    # Ctrl-C is held while forking, and delivered once each process runs its own code: not
+    # inside the at-fork handlers (logging's), which would print it as ignored and go on.
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        pid = os.fork()
+    except BaseException:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        os.close(read_fd)
+        os.close(write_fd)
+        raise
+    if pid == 0:                                          # the child
+        status = 1
+        try:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+            os.close(read_fd)
+            import gc
+            gc.disable()          # it lives for a fraction of a second: no cyclic collections
+            done = _draw_pngs(jobs)
+            try:
+                data = pickle.dumps(done)
+            except Exception:     # an exception that does not pickle: its type and message
+                data = pickle.dumps([RuntimeError(f"{type(x).__name__}: {x}") if isinstance(x, BaseException)
+                                     else x for x in done])
+            with os.fdopen(write_fd, "wb") as fh:
+                fh.write(data)
+            status = 0
+        except KeyboardInterrupt:  # Ctrl-C outside a figure (while sending): say so
+            status = _INTERRUPTED
+        except BaseException:     # noqa: BLE001 - the parent reports a child without its figures
+            pass
+        finally:
+            os._exit(status)
+    signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+    os.close(write_fd)
+    return pid, read_fd
+
+
+def _collect(pid, read_fd):
+    """The child's list from ``_fork_drawing``, once it has ended (waited for even when this
+    process is interrupted meanwhile: no child outlives the command); RuntimeError if it
+    ended without sending it (killed, out of memory)."""
+    import pickle
+    try:
+        with os.fdopen(read_fd, "rb") as fh:
+            data = fh.read()
+    finally:
+        _, status = os.waitpid(pid, 0)
+    interrupted = (os.WIFEXITED(status) and os.WEXITSTATUS(status) == _INTERRUPTED) or (
+        os.WIFSIGNALED(status) and os.WTERMSIG(status) == signal.SIGINT)
+    if interrupted:
+        raise KeyboardInterrupt
+    if status != 0 or not data:
+        raise RuntimeError(f"the process drawing the figures ended without them (wait status {status})")
+    return pickle.loads(data)
 
 
 def write_design_plots(d, out_dir, parallel: bool | None = None) -> list[Path]:
     """Write step.png, bode.png, rootlocus.png (polezero.png for a placed design) and
     openloop.png into ``out_dir`` (created). With ``parallel`` (default: where the machine has
-    more than one core and can fork) the figures are drawn in two forked worker processes, two
-    figures each, every figure whole in one of them, so the files are the same bytes as drawn
-    one after another."""
+    more than one core and can fork) a forked child draws two of the figures while this
+    process draws the other two, every figure whole in one process, so the files are the same
+    bytes as drawn one after another."""
     _single(d)
     out = Path(out_dir)
     os.makedirs(out, exist_ok=True)
@@ -692,32 +758,36 @@ def write_design_plots(d, out_dir, parallel: bool | None = None) -> list[Path]:
             ("plot_polezero", d, out / "polezero.png") if place else ("plot_rootlocus", d, out / "rootlocus.png"),
             ("plot_openloop", d, out / "openloop.png")]
     if parallel is None:
-        import multiprocessing
         try:
             cores = len(os.sched_getaffinity(0))
         except (AttributeError, OSError):
             cores = os.cpu_count() or 1
-        parallel = cores > 1 and "fork" in multiprocessing.get_all_start_methods()
+        parallel = cores > 1 and hasattr(os, "fork") and hasattr(signal, "pthread_sigmask")
     if not parallel:
         return [_draw(job) for job in jobs]
-    import gc
-    import multiprocessing
-
     from ..files import atomic_writer
-    # two workers, each two figures whole: the root locus (or pole-zero map) with the open-loop
-    # step, and the Bode plot with the closed-loop step, the split of the 5RTA58's figures
-    # (0.38 + 0.16 s and 0.35 + 0.20 s measured) nearest to half each. A worker lives for a
-    # fraction of a second and ends with os._exit, so it draws with the cyclic garbage collector
-    # off (matplotlib's artists are cycles: about 5 % of the drawing time). The files are then
-    # written here, in the usual order, each atomically.
-    order = [2, 3, 1, 0]
-    with multiprocessing.get_context("fork").Pool(2, initializer=gc.disable) as pool:
-        done = [png for pair in pool.map(_draw_pngs, [[jobs[2], jobs[3]], [jobs[1], jobs[0]]], chunksize=1)
-                for png in pair]
-    for result in done:
-        if isinstance(result, BaseException):
-            raise result
-    pngs = dict(zip(order, done))
+    # Two shares, each two figures whole: the root locus (or pole-zero map) with the open-loop
+    # step in the child, the Bode plot with the closed-loop step here, the split of the
+    # 5RTA58's figures (0.38 + 0.16 s and 0.35 + 0.20 s measured) nearest to half each. One
+    # fork and a pipe, this process drawing the other half, instead of a pool of two workers
+    # with this process waiting: the pool's start, queues and threads cost 30-40 ms against a
+    # fork's 10 (measured). The files are then written here, in the usual order, each atomically.
+    try:
+        pid, read_fd = _fork_drawing([jobs[2], jobs[3]])
+    except OSError:                                 # no process to be had (EAGAIN, ENOMEM)
+        return [_draw(job) for job in jobs]
+    try:
+        mine = _draw_pngs([jobs[1], jobs[0]])       # exceptions come back as values ...
+    except BaseException:                           # ... but for an interrupt between two figures
+        import contextlib
+        with contextlib.suppress(BaseException):
+            _collect(pid, read_fd)
+        raise
+    theirs = _collect(pid, read_fd)
+    pngs = {2: theirs[0], 3: theirs[1], 1: mine[0], 0: mine[1]}
+    for i in range(len(jobs)):                      # the first failed figure, in the usual order
+        if isinstance(pngs[i], BaseException):
+            raise pngs[i]
     paths = []
     for i, (_name, _d, path) in enumerate(jobs):
         with atomic_writer(path, "wb") as fh:
