@@ -21,10 +21,11 @@
    resident set size from getrusage(RUSAGE_CHILDREN), and its wall time.
 7. The issue "Performance"'s table, each row beside its target (medians of five or more,
    interleaved where two sides are compared): the core on 100,000 points of the ideal and of
-   the mean + one-firing-delay loop, the 1,000,000-point CSV sweep to a file (and its ratio
-   to the python-control loop's per-point time of section 1), design with and without its
-   PNGs. With --readme the figures replace README.md's performance tables (between the
-   markers README_BEGIN and README_END).
+   the mean + one-firing-delay loop, in a fresh process a run (with glibc's default malloc,
+   and interleaved with those, with the sweep command's setting, dieselz/_alloc.py), the
+   1,000,000-point CSV sweep to a file (and its ratio to the python-control loop's per-point
+   time of section 1), design with and without its PNGs. With --readme the figures replace
+   README.md's performance tables (between the markers README_BEGIN and README_END).
 
 Not a test: it prints numbers. Run with .venv/bin/python bench/bench_sweep.py [--quick] [--readme],
 or make bench [BENCH_ARGS=--readme].
@@ -140,14 +141,23 @@ def issue_table(spec, results, opts):
     n_big = 100_000 if opts.quick else 1_000_000
     reps = 3 if opts.quick else TARGET_REPEATS
     print(f"7. the performance issue's table: medians of {reps}, {results['cores']} cores, measured side by side here")
-    core = {}
-    runs = {name: dieselz_core(s, n_core) for name, s in (("ideal", spec), ("mean+1", real_loop(spec)))}
-    times = {name: [] for name in runs}
-    for _ in range(reps):                        # interleaved
-        for name, run in runs.items():
-            times[name].append(median_time(run, 1))
-    for name in runs:
-        core[name] = 1e6 * statistics.median(times[name]) / n_core
+    results["n_core"] = n_core
+    names = ("ideal", "mean+1")
+    # The core rows: each run in a fresh process (``--core-probe``), so that the heap this
+    # process grew in sections 1-6 (python-control, scipy, 65,536-point chunks) does not weigh
+    # on them (it did: 9.1 against 7.3 us a point, measured), with glibc's default malloc as a
+    # Python caller of the library has it, and, interleaved with those, with the sweep
+    # command's setting (dieselz/_alloc.py: process-wide and for good, hence a process a run).
+    probe = {(name, malloc): [] for name in names for malloc in ("default", "keep")}
+    for _ in range(reps):
+        for name, malloc in probe:
+            out = subprocess.run([sys.executable, __file__, "--core-probe", name, malloc, str(n_core)],
+                                 check=True, capture_output=True, text=True).stdout
+            probe[name, malloc].append(float(out))
+    results["malloc"] = {k: 1e6 * statistics.median(v) / n_core for k, v in probe.items()}
+    core = {name: results["malloc"][name, "default"] for name in names}
+    print(f"   the core, {n_core:,} points in a fresh process a run, with the sweep command's malloc setting: "
+          + ", ".join(f"{name} {results['malloc'][name, 'keep']:.1f} us/point" for name in names))
     rows = [(f"`design_points`, ideal 5RTA58, {n_core:,} points in-process",
              f"{core['ideal']:.1f} µs/point ({1e6 / core['ideal']:,.0f} points/s)", "≤ 6 µs/point",
              core["ideal"] <= 6.0),
@@ -204,12 +214,31 @@ def write_readme(rows, results):
               f"- A 200,000-point CSV sweep, whole process: {results['jobs1']:.2f} s with `--jobs 1`, "
               f"{results[f'jobs{cores}']:.2f} s with `--jobs {cores}`"
               + (" (byte-identical files)." if results["jobs_same"] else " (the files DIFFER)."),
-              f"- The {big:,}-point sweep streamed as CSV: peak RSS {rss:.0f} MiB, {wall:.1f} s.", ""]
+              f"- The {big:,}-point sweep streamed as CSV: peak RSS {rss:.0f} MiB, {wall:.1f} s.",
+              f"- The core rows of the first table are {results['n_core']:,} points in a fresh process a run, "
+              "with glibc's default malloc; interleaved with them, with the `sweep` command's setting "
+              "(`dieselz/_alloc.py`): " + ", ".join(
+                  f"{name} {results['malloc'][name, 'keep']:.1f} µs/point" for name in ("ideal", "mean+1")) + ".", ""]
     readme.write_text(head + README_BEGIN + "\n".join(lines) + README_END + tail, encoding="utf-8")
     print(f"   README.md's performance section rewritten")
 
 
+def core_probe(name, malloc, n):
+    """``--core-probe``: print the seconds of one pass of the core over ``n`` points of the
+    ``name`` loop ("ideal" or "mean+1"), after a warm-up, with glibc's default malloc or
+    (``malloc`` "keep") the sweep command's setting."""
+    if malloc == "keep":
+        from dieselz._alloc import keep_freed_memory
+        keep_freed_memory()
+    spec = load_spec(SPEC)
+    spec = spec if name == "ideal" else real_loop(spec)
+    dieselz_core(spec, 100)()
+    print(median_time(dieselz_core(spec, n), 1))
+
+
 def main():
+    if len(sys.argv) == 5 and sys.argv[1] == "--core-probe":
+        return core_probe(sys.argv[2], sys.argv[3], int(sys.argv[4]))
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats, and 100,000 points instead of 1,000,000")
     parser.add_argument("--readme", action="store_true",
