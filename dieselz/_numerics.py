@@ -12,7 +12,7 @@ from math import factorial
 import numpy as np
 
 __all__ = ["exp_dd1", "exp_dd", "exp_dd2", "exp_phi2", "exp_dd3", "polymul", "horner", "polyval", "expand_roots", "poly_roots_small",
-           "distinct_ints"]
+           "distinct_ints", "horner_on_quadratic"]
 
 
 def exp_dd1(a):
@@ -593,6 +593,22 @@ def horner(coeffs, x):
         acc = acc * x
         acc += coeffs[..., i]
     return acc
+
+
+def horner_on_quadratic(coeffs, s, t):
+    """Real polynomials at a complex z given by its quadratic z^2 - s z + t = 0 (s = 2 Re z,
+    t = |z|^2), in real arithmetic: (alpha, beta) with p(z) = alpha z + beta. ``coeffs``
+    (..., m+1) descending, real; ``s``, ``t`` broadcast against ``coeffs[..., 0]``. Horner's
+    acc z + c with acc = u z + v and z^2 = s z - t: u <- u s + v, v <- c - u t (Bairstow's
+    division by the quadratic)."""
+    coeffs = np.asarray(coeffs, dtype=float)
+    shape = np.broadcast_shapes(coeffs.shape[:-1], np.shape(s), np.shape(t))
+    u = np.zeros(shape)
+    v = np.empty(shape)
+    v[...] = coeffs[..., 0]
+    for i in range(1, coeffs.shape[-1]):
+        u, v = u * s + v, coeffs[..., i] - u * t
+    return u, v
 
 
 def polyval(coeffs, z):

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._numerics import expand_roots, last_all, last_any, last_max, polyval
+from ._numerics import expand_roots, horner_on_quadratic, last_all, last_any, last_max, polyval
 from .sampling import SampledPlant
 
 __all__ = [
@@ -206,18 +206,29 @@ def contour_gain(q, b, zeta, theta_lo):
         dh = polyval(dq, z) * zt * np.conj(bz) + qz * np.conj(polyval(db, z) * zt)
         return h, dh.imag, z, bz
 
+    def sign_f(theta, rows):
+        """A value of F(theta)'s sign, finite where F is, for 0 < theta < pi, in real
+        arithmetic (no complex exponential): with Q(z) = aq z + bq and B(z) = ab z + bb
+        (real a, b: ``horner_on_quadratic``), F = Im(Q conj B) = Im(z) (aq bb - bq ab), and
+        Im z = exp(-kappa theta) sin(theta) > 0 there."""
+        r = np.exp(-kappa[rows] * theta)
+        s2, t = 2.0 * r * np.cos(theta), r * r
+        aq, bq = horner_on_quadratic(q[rows][..., None, :], s2, t)
+        ab, bb = horner_on_quadratic(b[rows][..., None, :], s2, t)
+        return aq * bb - bq * ab
+
     hi_end = np.pi * (1.0 - 1e-9)          # z real at theta = pi: F vanishes there trivially
     lo_end = np.minimum(np.maximum(theta_lo, 1e-300), 0.5 * hi_end)
     s = np.linspace(0.0, 1.0, _CONTOUR_POINTS)
     with np.errstate(all="ignore"):
         grid = lo_end[..., None] * (hi_end / lo_end[..., None]) ** s
-        # F on the grid, _GRID_ROWS rows (points of the batch) at a time: a chunk's temporaries
-        # (4,096 x 96 complex, 6 MB each) do not stay in the cache, a block's do (measured
-        # 5.0 -> 3.5 us a point)
+        # F's sign on the grid, _GRID_ROWS rows (points of the batch) at a time: a chunk's
+        # temporaries (4,096 x 96, 3 MB each) do not stay in the cache, a block's do
+        # (measured 5.0 -> 3.5 us a point, when they were complex)
         values = np.empty(grid.shape)
         for first in range(0, grid.shape[0], _GRID_ROWS):
             block = slice(first, first + _GRID_ROWS)
-            values[block] = f(grid[block], derivative=False, rows=block)[0].imag
+            values[block] = sign_f(grid[block], block)
         positive = values > 0.0
         change = (positive[..., :-1] != positive[..., 1:]) & np.isfinite(values[..., :-1]) \
             & np.isfinite(values[..., 1:])

@@ -363,6 +363,27 @@ def test_distinct_ints_is_numpys_unique(shape):
             assert_array_equal(got, want)
 
 
+@pytest.mark.parametrize("degree", [0, 1, 2, 4, 7])
+def test_horner_on_quadratic_is_the_polynomial_at_z(degree):
+    """``_numerics.horner_on_quadratic``: p(z) = alpha z + beta for z given by its quadratic
+    (s = 2 Re z, t = |z|^2), against complex Horner (numpy's polyval) to rounding of the
+    terms' size, on random real coefficients and z inside, on and outside the unit circle;
+    and the identity contour_gain's grid rests on: Im(Q(z) conj B(z)) = Im(z) (aq bb - bq ab)."""
+    rng = np.random.default_rng(degree)
+    c = rng.normal(size=(2000, degree + 1)) * 10.0 ** rng.uniform(-3, 3, size=(2000, 1))
+    z = rng.uniform(0.0, 2.0, 2000) * np.exp(1j * rng.uniform(0.0, np.pi, 2000))
+    alpha, beta = _numerics.horner_on_quadratic(c, 2.0 * z.real, np.abs(z) ** 2)
+    want = np.array([np.polyval(row, zz) for row, zz in zip(c, z)])
+    size = np.array([np.polyval(np.abs(row), abs(zz)) for row, zz in zip(c, z)])
+    assert np.all(np.abs(alpha * z + beta - want) <= 1e-13 * (degree + 1) * size)
+    d = rng.normal(size=(2000, max(degree, 1)))
+    ad, bd = _numerics.horner_on_quadratic(d, 2.0 * z.real, np.abs(z) ** 2)
+    f = np.imag(want * np.conj([np.polyval(row, zz) for row, zz in zip(d, z)]))
+    g = z.imag * (alpha * bd - beta * ad)
+    scale = size * np.array([np.polyval(np.abs(row), abs(zz)) for row, zz in zip(d, z)])
+    assert np.all(np.abs(f - g) <= 1e-12 * (degree + 2) * scale)
+
+
 def _polymul_row_by_row(x, y):
     """The convolution as dieselz wrote it before the batch-last layout."""
     out = np.zeros(np.broadcast_shapes(x.shape[:-1], y.shape[:-1]) + (x.shape[-1] + y.shape[-1] - 1,))
