@@ -354,6 +354,23 @@ def sylvester_matrix(a, b):
     return S, known
 
 
+def _det(M):
+    """Batched determinants: the 2 x 2 and 3 x 3 ones (the paper's loop: (17) is 3 x 3) by
+    cofactor expansion along the first row, elementwise (25 times cheaper than LAPACK's
+    batched LU for 4,096 of them, measured); larger ones by LAPACK. Used only against the
+    certification bound of ``_solve_equilibrated`` (1e-12 ||M||_F^n), which its rounding (a
+    few eps ||M||_F^n) is a thousand times below."""
+    size = M.shape[-1]
+    if size == 2:
+        return M[..., 0, 0] * M[..., 1, 1] - M[..., 0, 1] * M[..., 1, 0]
+    if size == 3:
+        a, b, c = M[..., 0, 0], M[..., 0, 1], M[..., 0, 2]
+        d, e, f = M[..., 1, 0], M[..., 1, 1], M[..., 1, 2]
+        g, h, i = M[..., 2, 0], M[..., 2, 1], M[..., 2, 2]
+        return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    return np.linalg.det(M)
+
+
 def _solve_equilibrated(M, rhs, solve=True):
     """Solve the batched square systems M x = rhs; flag the singular ones (x NaN there).
     ``solve=False``: the flags only (x None), where the solution is not used.
@@ -374,7 +391,7 @@ def _solve_equilibrated(M, rhs, solve=True):
     # only the rest take the SVD, so every point gets the decision the SVD alone would give.
     frob = np.sqrt(np.sum(M_eq * M_eq, axis=(-2, -1)))
     with np.errstate(all="ignore"):
-        certified = np.abs(np.linalg.det(M_eq)) > 1e-12 * frob ** size
+        certified = np.abs(_det(M_eq)) > 1e-12 * frob ** size
     singular = np.array(~finite | zero_col)
     doubt = ~certified & ~singular
     if np.any(doubt):

@@ -384,6 +384,29 @@ def test_horner_on_quadratic_is_the_polynomial_at_z(degree):
     assert np.all(np.abs(f - g) <= 1e-12 * (degree + 2) * scale)
 
 
+@pytest.mark.parametrize("size", [2, 3, 4])
+def test_small_determinants_and_the_singularity_flags_are_lapacks_and_the_svds(size):
+    """``design._det`` (closed forms for 2 x 2 and 3 x 3) against LAPACK's determinant to a
+    few eps ||M||_F^n on random, scaled, rank-deficient and nearly singular matrices; and
+    ``_solve_equilibrated``'s singular flags, which it certifies, against the SVD's decision
+    alone (sigma_min/sigma_max <= 1e-12 after equilibration) on matrices either side of it."""
+    from dieselz.design import _det, _solve_equilibrated
+    rng = np.random.default_rng(size)
+    m = rng.normal(size=(3000, size, size)) * 10.0 ** rng.uniform(-6, 6, size=(3000, 1, 1))
+    m[:500, -1] = m[:500, 0] * 2.0                               # rank-deficient
+    u, _, vt = np.linalg.svd(rng.normal(size=(1000, size, size)))
+    sv = np.ones((1000, size))
+    sv[:, -1] = 10.0 ** rng.uniform(-14, -10, 1000)              # either side of 1e-12
+    m[1000:2000] = u @ (sv[..., None] * vt)
+    frob = np.sqrt(np.sum(m * m, axis=(-2, -1)))
+    assert np.all(np.abs(_det(m) - np.linalg.det(m)) <= 8 * np.finfo(float).eps * frob ** size)
+    _, singular = _solve_equilibrated(m, np.ones((3000, size)), solve=False)
+    col = np.max(np.abs(m), axis=-2)
+    s = np.linalg.svd(m / np.where(col == 0.0, 1.0, col)[..., None, :], compute_uv=False)
+    assert_array_equal(singular, s[..., -1] <= 1e-12 * s[..., 0])
+    assert singular[:500].all() and 0 < np.count_nonzero(singular[1000:2000]) < 1000
+
+
 def _polymul_row_by_row(x, y):
     """The convolution as dieselz wrote it before the batch-last layout."""
     out = np.zeros(np.broadcast_shapes(x.shape[:-1], y.shape[:-1]) + (x.shape[-1] + y.shape[-1] - 1,))
