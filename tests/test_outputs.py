@@ -12,6 +12,7 @@ of the data and then raises ENOSPC, or a patched os.fsync raising ENOSPC.
 import errno
 import json
 import os
+import re
 import stat
 from pathlib import Path
 
@@ -295,9 +296,33 @@ def test_ctrl_c_while_the_figures_are_drawn(tmp_path):
     time.sleep(0.1)                                               # into the drawing (0.5 s or more)
     os.killpg(proc.pid, signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=60)
-    assert proc.returncode == 130, (proc.returncode, stderr)
-    assert "dieselz: interrupted" in stderr and "Traceback" not in stderr and stdout == ""
-    assert snapshot(out) == old
-    time.sleep(0.2)
-    with pytest.raises(ProcessLookupError):                       # nobody left in its group
-        os.killpg(proc.pid, 0)
+    if proc.returncode == 0:
+        # Python's own limit: a Ctrl-C that lands in a weakref callback (matplotlib's
+        # transforms) is "ignored" there, printed, and the run goes on; then it must have
+        # finished whole: every file the new run's, and nothing else printed
+        assert re.fullmatch(r"(Exception ignored in: .*?\nKeyboardInterrupt: ?\n\n?|wrote .*\n)+", stderr, re.S), stderr
+        assert stderr.count("wrote ") == len(PLOTS + REPORTS) and sorted(os.listdir(out)) == sorted(PLOTS + REPORTS)
+        assert snapshot(out) != old
+    else:
+        assert proc.returncode == 130, (proc.returncode, stderr)
+        # once: the child never runs the command's code on, whatever it was doing
+        assert stderr.count("dieselz: interrupted") == 1 and "Traceback" not in stderr and stdout == "", stderr
+        assert snapshot(out) == old
+    deadline = time.monotonic() + 10
+    while _group_alive(proc.pid) and time.monotonic() < deadline:  # nobody left in its group
+        time.sleep(0.05)
+    assert not _group_alive(proc.pid)
+
+
+def _group_alive(pgid):
+    """Whether a process of group ``pgid`` is still there and not a zombie (Linux's /proc)."""
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as fh:
+                    fields = fh.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[2]) == pgid and fields[0] != "Z":
+                return True
+    return False

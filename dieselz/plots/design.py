@@ -682,35 +682,47 @@ def _draw_pngs(jobs):
 _INTERRUPTED = 130               # the child's exit status after a Ctrl-C (the shell's 128 + SIGINT)
 
 
+def _picklable(result):
+    """``result`` (PNG bytes or an exception) as it can cross the pipe: an exception that does
+    not survive pickling both ways (a custom ``__init__``) as a RuntimeError with its type and
+    message."""
+    import pickle
+    if not isinstance(result, BaseException):
+        return result
+    try:
+        pickle.loads(pickle.dumps(result))
+        return result
+    except Exception:     # noqa: BLE001 - any failure to pickle or to unpickle
+        return RuntimeError(f"{type(result).__name__}: {result}")
+
+
 def _fork_drawing(jobs):
     """Fork a child that draws ``jobs`` (``_draw_pngs``) and sends back the list of their PNGs
     (or exceptions) pickled through a pipe; returns ``(pid, read_fd)`` for ``_collect``. The
-    child ends with ``os._exit``: nothing of this process (buffers, atexit) runs twice."""
+    child ends with ``os._exit``: nothing of this process (buffers, atexit) runs twice.
+
+    Ctrl-C is held while forking and delivered once each process runs its own code, not
+    inside the at-fork handlers (logging's), which would print it as ignored and go on. If
+    it arrives then, as this process lets it through, the child is killed and waited for."""
     import pickle
     read_fd, write_fd = os.pipe()
-    # Ctrl-C is held while forking, and delivered once each process runs its own code: not
-    # inside the at-fork handlers (logging's), which would print it as ignored and go on.
     mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         pid = os.fork()
     except BaseException:
-        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         os.close(read_fd)
         os.close(write_fd)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         raise
     if pid == 0:                                          # the child
         status = 1
         try:
-            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
             os.close(read_fd)
+            signal.signal(signal.SIGINT, signal.default_int_handler)   # whatever the caller's
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
             import gc
             gc.disable()          # it lives for a fraction of a second: no cyclic collections
-            done = _draw_pngs(jobs)
-            try:
-                data = pickle.dumps(done)
-            except Exception:     # an exception that does not pickle: its type and message
-                data = pickle.dumps([RuntimeError(f"{type(x).__name__}: {x}") if isinstance(x, BaseException)
-                                     else x for x in done])
+            data = pickle.dumps([_picklable(x) for x in _draw_pngs(jobs)])
             with os.fdopen(write_fd, "wb") as fh:
                 fh.write(data)
             status = 0
@@ -720,9 +732,27 @@ def _fork_drawing(jobs):
             pass
         finally:
             os._exit(status)
-    signal.pthread_sigmask(signal.SIG_SETMASK, mask)
     os.close(write_fd)
+    try:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)   # a Ctrl-C held meanwhile is raised here
+    except BaseException:
+        os.kill(pid, signal.SIGKILL)
+        os.close(read_fd)
+        _reap(pid)
+        raise
     return pid, read_fd
+
+
+def _reap(pid):
+    """Wait for the child ``pid``, Ctrl-C held meanwhile (an interrupted wait would leave it a
+    zombie); its wait status, or None where it was reaped already (SIGCHLD ignored)."""
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        return os.waitpid(pid, 0)[1]
+    except ChildProcessError:
+        return None
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
 def _collect(pid, read_fd):
@@ -734,9 +764,11 @@ def _collect(pid, read_fd):
         with os.fdopen(read_fd, "rb") as fh:
             data = fh.read()
     finally:
-        _, status = os.waitpid(pid, 0)
-    interrupted = (os.WIFEXITED(status) and os.WEXITSTATUS(status) == _INTERRUPTED) or (
-        os.WIFSIGNALED(status) and os.WTERMSIG(status) == signal.SIGINT)
+        status = _reap(pid)
+    if status is None:                         # reaped by the system: only the data tells
+        status = 0 if data else -1
+    interrupted = status > 0 and ((os.WIFEXITED(status) and os.WEXITSTATUS(status) == _INTERRUPTED) or (
+        os.WIFSIGNALED(status) and os.WTERMSIG(status) == signal.SIGINT))
     if interrupted:
         raise KeyboardInterrupt
     if status != 0 or not data:
@@ -762,7 +794,11 @@ def write_design_plots(d, out_dir, parallel: bool | None = None) -> list[Path]:
             cores = len(os.sched_getaffinity(0))
         except (AttributeError, OSError):
             cores = os.cpu_count() or 1
-        parallel = cores > 1 and hasattr(os, "fork") and hasattr(signal, "pthread_sigmask")
+        import threading
+        # a fork copies only the calling thread (another's locks stay held in the child) and
+        # holding Ctrl-C off blocks it in this thread alone: one thread, or no child
+        parallel = (cores > 1 and hasattr(os, "fork") and hasattr(signal, "pthread_sigmask")
+                    and threading.active_count() == 1)
     if not parallel:
         return [_draw(job) for job in jobs]
     from ..files import atomic_writer
