@@ -52,14 +52,15 @@ def atomic_writer(path, mode="w", encoding="utf-8", newline=None):
 
 # tempfile.mkstemp's flags (O_EXCL: never an existing file or link), without importing
 # tempfile, whose imports (shutil, random) are 6 ms of every process
-_CREATE = os.O_RDWR | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
+_CREATE = (os.O_RDWR | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
+           | getattr(os, "O_BINARY", 0))
 
 
 def _unused_name(directory, make, prefix, suffix=""):
-    """``make(path)`` for a new random name ``directory/prefix XXXXXXXXXXXX suffix``, retried
+    """``make(path)`` for a new random name ``directory/prefix XXXXXXXX suffix``, retried
     while the name exists (mkstemp's and mkdtemp's way): (its value, path)."""
     for _ in range(100):
-        path = os.path.join(directory, f"{prefix}{os.urandom(6).hex()}{suffix}")
+        path = os.path.join(directory, f"{prefix}{os.urandom(4).hex()}{suffix}")   # mkstemp's 8
         try:
             return make(path), path
         except FileExistsError:
@@ -68,13 +69,13 @@ def _unused_name(directory, make, prefix, suffix=""):
 
 
 def _create_beside(directory, name):
-    """A new file ``directory/.name.XXXXXXXXXXXX.tmp``, created exclusively, with the usual mode
+    """A new file ``directory/.name.XXXXXXXX.tmp``, created exclusively, with the usual mode
     of an output (0666 less the umask): (descriptor, path)."""
     return _unused_name(directory, lambda p: os.open(p, _CREATE, 0o666), f".{name}.", ".tmp")
 
 
 def make_hidden_dir(directory, prefix=".dieselz-"):
-    """A new private (0700) directory ``directory/prefix XXXXXXXXXXXX``, as tempfile.mkdtemp
+    """A new private (0700) directory ``directory/prefix XXXXXXXX``, as tempfile.mkdtemp
     makes: its path."""
     return _unused_name(directory, lambda p: os.mkdir(p, 0o700), prefix)[1]
 
