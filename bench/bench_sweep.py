@@ -51,8 +51,6 @@ SPEC = ROOT / "engines" / "5rta58.toml"
 DIESELZ = Path(sys.executable).with_name("dieselz")
 sys.path.insert(0, str(HERE))
 
-from pycontrol_loop import pycontrol_point  # noqa: E402
-
 from dieselz import sweep as sw  # noqa: E402
 from dieselz.pipeline import design_points  # noqa: E402
 from dieselz.spec import load_spec  # noqa: E402
@@ -94,6 +92,13 @@ def _model_of(spec):
                           transmission_efficiency=m.transmission_efficiency,
                           pressure_buildup_deg=m.pressure_buildup_deg).model
     return float(model.gain_rpm_per_rack[0]), float(model.t1_s[0]), float(model.t2_s[0])
+
+
+def pycontrol_point(*args, **kwargs):
+    """bench/pycontrol_loop.py's, imported on first use: a ``--core-probe`` process loads no
+    python-control."""
+    from pycontrol_loop import pycontrol_point as point
+    return point(*args, **kwargs)
 
 
 def pycontrol_loop(spec, n, sample):
