@@ -172,6 +172,21 @@ _CANDIDATES = 6          # crossings kept per point (the dominant one is among t
 _GRID_ROWS = 256         # points of a batch whose grid is evaluated at once
 
 
+def contour_sign(q, b, kappa, theta):
+    """A value with the sign of F(theta) = Im(Q(z) conj B(z)), z = exp((-kappa + j) theta),
+    finite where F is, for 0 < theta < pi: ``q`` (batch, n+1), ``b`` (batch, n), ``kappa``
+    (batch, 1), ``theta`` (batch, k). In real arithmetic (no complex exponential): with Q(z)
+    = aq z + bq and B(z) = ab z + bb (``horner_on_quadratic``), F = Im(z) (aq bb - bq ab), and
+    Im z = exp(-kappa theta) sin(theta) > 0. Where theta is so near 0 or pi that z's
+    quadratic is a double real root in floating point (cos theta = +-1), aq bb - bq ab is
+    Q' B - Q B' there, the limit of F/Im z: the sign is still F's (tested down to 1e-12)."""
+    r = np.exp(-kappa * theta)
+    s2, t = 2.0 * r * np.cos(theta), r * r
+    aq, bq = horner_on_quadratic(q[..., None, :], s2, t)
+    ab, bb = horner_on_quadratic(b[..., None, :], s2, t)
+    return aq * bb - bq * ab
+
+
 def contour_gain(q, b, zeta, theta_lo):
     """Gain K > 0 where the slowest closed-loop mode of Q(z) + K B(z) is a complex pair on
     the constant-damping contour z = exp((-kappa + j) theta), kappa = zeta/sqrt(1 - zeta^2).
@@ -206,17 +221,6 @@ def contour_gain(q, b, zeta, theta_lo):
         dh = polyval(dq, z) * zt * np.conj(bz) + qz * np.conj(polyval(db, z) * zt)
         return h, dh.imag, z, bz
 
-    def sign_f(theta, rows):
-        """A value of F(theta)'s sign, finite where F is, for 0 < theta < pi, in real
-        arithmetic (no complex exponential): with Q(z) = aq z + bq and B(z) = ab z + bb
-        (real a, b: ``horner_on_quadratic``), F = Im(Q conj B) = Im(z) (aq bb - bq ab), and
-        Im z = exp(-kappa theta) sin(theta) > 0 there."""
-        r = np.exp(-kappa[rows] * theta)
-        s2, t = 2.0 * r * np.cos(theta), r * r
-        aq, bq = horner_on_quadratic(q[rows][..., None, :], s2, t)
-        ab, bb = horner_on_quadratic(b[rows][..., None, :], s2, t)
-        return aq * bb - bq * ab
-
     hi_end = np.pi * (1.0 - 1e-9)          # z real at theta = pi: F vanishes there trivially
     lo_end = np.minimum(np.maximum(theta_lo, 1e-300), 0.5 * hi_end)
     s = np.linspace(0.0, 1.0, _CONTOUR_POINTS)
@@ -228,7 +232,7 @@ def contour_gain(q, b, zeta, theta_lo):
         values = np.empty(grid.shape)
         for first in range(0, grid.shape[0], _GRID_ROWS):
             block = slice(first, first + _GRID_ROWS)
-            values[block] = sign_f(grid[block], block)
+            values[block] = contour_sign(q[block], b[block], kappa[block], grid[block])
         positive = values > 0.0
         change = (positive[..., :-1] != positive[..., 1:]) & np.isfinite(values[..., :-1]) \
             & np.isfinite(values[..., 1:])

@@ -407,6 +407,38 @@ def test_small_determinants_and_the_singularity_flags_are_lapacks_and_the_svds(s
     assert singular[:500].all() and 0 < np.count_nonzero(singular[1000:2000]) < 1000
 
 
+@pytest.mark.parametrize("n", [3, 4, 5, 6])
+def test_contour_sign_is_the_sign_of_the_complex_f(n):
+    """``design.contour_sign`` (the bracketing grid of ``contour_gain``, in real arithmetic)
+    against F = Im(Q(z) conj B(z)) in complex arithmetic, z = exp((-kappa + j) theta), the
+    computation it replaced: the same sign wherever |F| is above its rounding (1e-9 of
+    |Q||B|), the same finiteness everywhere, on random monic Q and B, dampings 0.05 to 0.999
+    and theta from 1e-12 (z_fast next to 1, where z's quadratic is a double root in floating
+    point) to pi (1 - 1e-9), and on rows with infinite and NaN coefficients."""
+    from dieselz.design import contour_sign
+    rng = np.random.default_rng(n)
+    rows = 400
+    q = np.concatenate([np.ones((rows, 1)), rng.normal(size=(rows, n))], axis=-1)
+    b = rng.normal(size=(rows, n)) * 10.0 ** rng.uniform(-4, 2, size=(rows, 1))
+    q[:5, 2], b[5:10, 1], q[10:15, -1] = np.inf, np.nan, -np.inf
+    zeta = rng.uniform(0.05, 0.999, size=(rows, 1))
+    kappa = zeta / np.sqrt(1.0 - zeta * zeta)
+    theta = np.sort(np.concatenate([10.0 ** rng.uniform(-12, np.log10(np.pi), size=(rows, 90)),
+                                    np.pi * (1.0 - 10.0 ** rng.uniform(-9, -3, size=(rows, 6)))], axis=-1), axis=-1)
+    got = contour_sign(q, b, kappa, theta)
+    z = np.exp((-kappa + 1j) * theta)
+    with np.errstate(all="ignore"):
+        qz = np.array([np.polyval(q[i], z[i]) for i in range(rows)])
+        bz = np.array([np.polyval(b[i], z[i]) for i in range(rows)])
+        f = (qz * np.conj(bz)).imag
+        size = np.abs(qz) * np.abs(bz)
+    assert_array_equal(np.isfinite(got), np.isfinite(f))
+    clear = np.isfinite(f) & (np.abs(f) > 1e-9 * size)
+    assert clear.sum() > 0.6 * np.isfinite(f).sum()                # F is below rounding for theta < ~1e-9
+    assert_array_equal(np.sign(got[clear]), np.sign(f[clear]))
+    assert (clear & (theta < 1e-8)).any() and (clear & (np.pi - theta < 1e-8)).any()   # cos theta = +-1 there
+
+
 def _polymul_row_by_row(x, y):
     """The convolution as dieselz wrote it before the batch-last layout."""
     out = np.zeros(np.broadcast_shapes(x.shape[:-1], y.shape[:-1]) + (x.shape[-1] + y.shape[-1] - 1,))
