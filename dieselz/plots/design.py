@@ -655,27 +655,31 @@ def plot_openloop(d, path) -> Path:
 
 
 def _draw(job):
-    """One figure of ``write_design_plots`` (module level, so that a worker can run it)."""
+    """One figure of ``write_design_plots`` written to its file."""
     name, d, path = job
     return globals()[name](d, path)
 
 
-def _draw_png(job):
-    """One figure as PNG bytes, drawn in memory (a worker writes no file). Any exception,
-    KeyboardInterrupt too, comes back as the value, to be raised by the caller: a worker that
-    died of it would leave the pool waiting for ever."""
+def _png(job):
+    """One figure of ``write_design_plots`` as PNG bytes, drawn in memory."""
     import io
     name, d, _path = job
     buf = io.BytesIO()
-    try:
-        globals()[name](d, buf)
-    except BaseException as exc:  # noqa: BLE001 - handed to the parent, which raises it
-        return exc
+    globals()[name](d, buf)
     return buf.getvalue()
 
 
+def _draw_png(job):
+    """``_png`` in the drawing child: any exception, KeyboardInterrupt too, comes back as the
+    value, for the parent to raise."""
+    try:
+        return _png(job)
+    except BaseException as exc:  # noqa: BLE001 - handed to the parent, which raises it
+        return exc
+
+
 def _draw_pngs(jobs):
-    """``_draw_png`` of each of ``jobs``, in order (one process's share)."""
+    """``_draw_png`` of each of ``jobs``, in order (the child's share)."""
     return [_draw_png(job) for job in jobs]
 
 
@@ -813,17 +817,19 @@ def write_design_plots(d, out_dir, parallel: bool | None = None) -> list[Path]:
     except OSError:                                 # no process to be had (EAGAIN, ENOMEM)
         return [_draw(job) for job in jobs]
     try:
-        mine = _draw_pngs([jobs[1], jobs[0]])       # exceptions come back as values ...
-    except BaseException:                           # ... but for an interrupt between two figures
+        mine = [_png(jobs[1]), _png(jobs[0])]
+    except BaseException:           # a failed figure here, or Ctrl-C: raised now, the child ended
         import contextlib
+        with contextlib.suppress(OSError):
+            os.kill(pid, signal.SIGKILL)
         with contextlib.suppress(BaseException):
             _collect(pid, read_fd)
         raise
     theirs = _collect(pid, read_fd)
+    for png in theirs:                              # a figure that failed in the child
+        if isinstance(png, BaseException):
+            raise png
     pngs = {2: theirs[0], 3: theirs[1], 1: mine[0], 0: mine[1]}
-    for i in range(len(jobs)):                      # the first failed figure, in the usual order
-        if isinstance(pngs[i], BaseException):
-            raise pngs[i]
     paths = []
     for i, (_name, _d, path) in enumerate(jobs):
         with atomic_writer(path, "wb") as fh:
