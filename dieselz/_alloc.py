@@ -19,7 +19,8 @@ from __future__ import annotations
 _M_TRIM_THRESHOLD = -1         # <malloc.h>
 _M_MMAP_THRESHOLD = -3
 # the largest glibc accepts (HEAP_MAX_SIZE / 2 on 64-bit; glibc <= 2.34 refuses more), above
-# the largest temporary of a 4,096-point chunk (6 MB)
+# the largest temporary of an 8,192-point chunk (10.5 MB on the mean + one-firing loop, 5.2 MB
+# at 4,096 points: the largest anonymous mmap under strace)
 MMAP_THRESHOLD_BYTES = 32 << 20
 TRIM_THRESHOLD_BYTES = 256 << 20
 

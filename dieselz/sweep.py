@@ -38,7 +38,13 @@ __all__ = [
     "Progress", "run_sweep",
 ]
 
-CHUNK_POINTS = 4096        # points per design_points batch (measured fastest: see bench/)
+# Points per design_points batch. A chunk has a fixed cost of some 5 ms (the core's few
+# thousand numpy calls, whatever their length: a 1-point chunk takes as long as a 16-point one),
+# so longer chunks spread it thinner: 74.5k instructions a point at 4,096, 65.9k at 8,192,
+# 64.3k at 16,384 on the ideal loop, 241.5k / 222.8k / 215.3k on the mean + one-firing loop
+# (callgrind, one chunk). 8,192 takes most of that for half the memory of 16,384; fresh-process
+# wall times (bench/, section 2) put 8,192 and 16,384 level, ahead of 4,096.
+CHUNK_POINTS = 8192
 FULL_RACK = 1.0            # full rack travel; the propeller law above it is a row with a reason
 PROGRESS_AFTER_S = 1.0     # the progress bar appears once a sweep has run this long
 MAX_POINTS = 10**12        # a grid beyond this is a typo (it would run for years)

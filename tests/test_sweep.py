@@ -564,9 +564,10 @@ if sys.argv[1] == "kept":
     from dieselz._alloc import keep_freed_memory
     assert keep_freed_memory()
 from dieselz.pipeline import design_points
+from dieselz.sweep import CHUNK_POINTS
 kw = dict(cylinders=5, stroke=2, rpm=123.0, power_kw=6600.0, fuel_rate_kg_s=0.3833, rack=0.82,
           inertia_kgm2=68503.8, cross_check=False)        # as the sweep calls it (sweep.design_chunk)
-T = np.linspace(0.02, 0.6, 4096)
+T = np.linspace(0.02, 0.6, CHUNK_POINTS)
 design_points(**kw, period_s=T)
 before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 for _ in range(3):
@@ -578,10 +579,10 @@ print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
 @pytest.mark.skipif(not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc", reason="glibc only")
 def test_the_sweep_keeps_freed_chunk_memory_instead_of_faulting_it_in_again():
     """``_alloc.keep_freed_memory`` (called by the sweep command): after it, designing a
-    4,096-point chunk again takes its temporaries from the heap, where glibc's default mmaps
+    chunk (``CHUNK_POINTS``) again takes its temporaries from the heap, where glibc's default mmaps
     and unmaps them each time (page faults counted by getrusage, in a fresh process, for three
     chunks of the ideal loop: 6,900-8,600 with glibc's default, 59-74 after, on this project's
-    machine). The ideal loop, the sweep's usual one: on the mean-speed + one-firing loop,
+    machine, at 4,096 points a chunk; 17,032 against 48 at 8,192). The ideal loop, the sweep's usual one: on the mean-speed + one-firing loop,
     since the step simulation's products are elementwise, the default faults less (1,100 to
     6,700 by the call), and a fresh pytest process has been seen to fault 227 times after."""
     def faults(mode):
