@@ -582,7 +582,7 @@ def test_the_sweep_keeps_freed_chunk_memory_instead_of_faulting_it_in_again():
     chunk (``CHUNK_POINTS``) again takes its temporaries from the heap, where glibc's default mmaps
     and unmaps them each time (page faults counted by getrusage, in a fresh process, for three
     chunks of the ideal loop: 6,900-8,600 with glibc's default, 59-74 after, on this project's
-    machine, at 4,096 points a chunk; 17,032 against 48 at 8,192). The ideal loop, the sweep's usual one: on the mean-speed + one-firing loop,
+    machine, at 4,096 points a chunk; 8,500-17,000 against 21-48 at 8,192). The ideal loop, the sweep's usual one: on the mean-speed + one-firing loop,
     since the step simulation's products are elementwise, the default faults less (1,100 to
     6,700 by the call), and a fresh pytest process has been seen to fault 227 times after."""
     def faults(mode):
