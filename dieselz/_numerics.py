@@ -395,23 +395,31 @@ def _real_root(monic, iterations=200):
         lo = -hi
         x = np.zeros(hi.shape)
         eps = np.finfo(float).eps
-        before_last = last = hi - lo
+        before_last = hi - lo
+        last = before_last.copy()
         done = np.zeros(hi.shape, bool)
         for _ in range(iterations):
-            f = horner(monic, x)
-            lo = np.where(f < 0, x, lo)
-            hi = np.where(f > 0, x, hi)
-            step = x - f / horner(deriv, x)
-            newton = np.isfinite(step) & (step > lo) & (step < hi) & (np.abs(step - x) < 0.5 * before_last)
-            new = np.where(newton, step, 0.5 * (lo + hi))
-            before_last, last = last, np.abs(new - x)
+            # the rows not done only: on the mean-speed + one-firing loop's Ms polynomials
+            # (a 0.02-0.6 s sweep of the 5RTA58) 92 % of the rows are done after 8 steps and
+            # the last few bisect for 50 more. Real arithmetic, elementwise: the same bits
+            # whichever rows are taken.
+            rows = np.nonzero(~done)
+            if not rows[0].size:
+                break
+            xr, lo_r, hi_r, monic_r = x[rows], lo[rows], hi[rows], monic[rows]
+            f = horner(monic_r, xr)
+            lo_r = np.where(f < 0, xr, lo_r)
+            hi_r = np.where(f > 0, xr, hi_r)
+            step = xr - f / horner(deriv[rows], xr)
+            newton = np.isfinite(step) & (step > lo_r) & (step < hi_r) & (np.abs(step - xr) < 0.5 * before_last[rows])
+            new = np.where(newton, step, 0.5 * (lo_r + hi_r))
+            before_last[rows], last[rows] = last[rows], np.abs(new - xr)
             # once done a row stays put, whatever the rest of the batch does (so a row's root
             # never depends on its batch)
-            done |= ((f == 0) | (np.abs(new - x) <= 4.0 * eps * np.abs(x))
-                     | (hi - lo <= 4.0 * eps * np.maximum(np.abs(lo), np.abs(hi))) | ~np.isfinite(f))
-            x = np.where(done, x, new)
-            if np.all(done):
-                break
+            done_r = ((f == 0) | (np.abs(new - xr) <= 4.0 * eps * np.abs(xr))
+                      | (hi_r - lo_r <= 4.0 * eps * np.maximum(np.abs(lo_r), np.abs(hi_r))) | ~np.isfinite(f))
+            x[rows] = np.where(done_r, xr, new)
+            lo[rows], hi[rows], done[rows] = lo_r, hi_r, done_r
     return x
 
 
