@@ -298,6 +298,16 @@ ROOTS_BACKWARD_TOL = 1e-12
 CLOSED_FORMS = True
 
 
+# numpy's temporary elision: in ``a * b`` where one operand is an unnamed temporary of 256 KiB
+# or more (16,384 complex values: an 8,192-point chunk with two roots a point), numpy computes
+# in place into that temporary, the operands swapped where the operation commutes, and its
+# complex multiply then rounds the last bit otherwise than ``a * b`` on a smaller array: a
+# point's result would depend on the size of its batch (it did on the delayed loops: 3.4 % of
+# the values of a sweep of 4 engines and 4 loops differed in their last bit between 8,192-
+# and 512-point chunks, and at 4,096 points already on the mean + two-firing loop). Complex
+# products of temporaries are therefore written ``np.multiply(a, b)``, a call numpy never
+# elides (here and in design.contour_gain).
+
 def expand_roots(roots):
     """Monic coefficients (descending) of prod (z - roots) over the last axis: complex for
     complex roots, real for real ones (computed batch-last, as ``polymul``: the same bits,
@@ -307,7 +317,7 @@ def expand_roots(roots):
     coeffs = np.zeros((m + 1,) + batch[::-1], complex if np.iscomplexobj(roots) else float)
     coeffs[0] = 1.0
     for i in range(m):
-        coeffs[1:i + 2] -= rt[i] * coeffs[:i + 1].copy()
+        coeffs[1:i + 2] -= np.multiply(rt[i], coeffs[:i + 1])      # not elided: see above
     return np.ascontiguousarray(coeffs.T)
 
 
@@ -385,6 +395,8 @@ def _real_root(monic, iterations=200):
     from afar, as on coefficients over 40 decades), bisects instead ("rtsafe", Press et al.,
     Numerical Recipes, 9.4); done where a step moves x by a few ulps, the bracket is that
     small, or f(x) = 0."""
+    if monic.ndim == 1:                         # one polynomial: a batch of one
+        return _real_root(monic[None], iterations)[0]
     deg = monic.shape[-1] - 1
     deriv = monic[..., :-1] * np.arange(deg, 0, -1)
     k = np.arange(1, deg + 1)

@@ -214,11 +214,12 @@ def contour_gain(q, b, zeta, theta_lo):
     def f(theta, derivative=True, rows=slice(None)):
         z = np.exp(slope[rows] * theta)
         qz, bz = polyval(q[rows], z), polyval(b[rows], z)
-        h = qz * np.conj(bz)
+        h = np.multiply(qz, np.conj(bz))          # not elided: see _numerics.expand_roots
         if not derivative:
             return h, None, z, bz
         zt = slope[rows] * z
-        dh = polyval(dq[rows], z) * zt * np.conj(bz) + qz * np.conj(polyval(db[rows], z) * zt)
+        dh = (np.multiply(np.multiply(polyval(dq[rows], z), zt), np.conj(bz))
+              + np.multiply(qz, np.conj(np.multiply(polyval(db[rows], z), zt))))
         return h, dh.imag, z, bz
 
     hi_end = np.pi * (1.0 - 1e-9)          # z real at theta = pi: F vanishes there trivially
@@ -227,7 +228,7 @@ def contour_gain(q, b, zeta, theta_lo):
     with np.errstate(all="ignore"):
         grid = lo_end[..., None] * (hi_end / lo_end[..., None]) ** s
         # F's sign on the grid, _GRID_ROWS rows (points of the batch) at a time: a chunk's
-        # temporaries (4,096 x 96, 3 MB each) do not stay in the cache, a block's do
+        # temporaries (8,192 x 96, 6.3 MB each) do not stay in the cache, a block's do
         # (measured 5.0 -> 3.5 us a point, when they were complex)
         values = np.empty(grid.shape)
         for first in range(0, grid.shape[0], _GRID_ROWS):
@@ -251,15 +252,12 @@ def contour_gain(q, b, zeta, theta_lo):
             # put, as they did), so that the work follows the points left: on a 0.02-0.6 s
             # sweep of the 5RTA58's mean + one-firing loop every point takes 5 steps, 81 % a
             # sixth, 26 % a seventh, 4 % an eighth, of 11 (5.4 % of the loop's instructions).
-            # A point's steps are its own, to rounding: numpy's complex loops round an
-            # array's last few elements (past its vector width) their own way, so that on
-            # 1.6 million values of sweeps (4 engines, 3 loops) 8 to 32 moved in their last
-            # bits, by 7e-15 relative at most (measured; the batch-size dependence is older,
-            # from the crossings kept, k_keep)
+            # Elementwise, so each point takes the steps it takes alone (f's products are
+            # not elided: a batch's size does not change them)
             moving = ~last_all(done)
             if not np.any(moving):
                 break
-            rows = slice(None) if np.all(moving) else np.nonzero(moving)[0]
+            rows = slice(None) if np.all(moving) else np.nonzero(moving)
             th, lo_r, hi_r = theta[rows], lo[rows], hi[rows]
             h, dh, _, _ = f(th, rows=rows)
             value = h.imag

@@ -324,6 +324,27 @@ def test_paper_design_on_the_loop_is_the_ideal_controller_there():
     assert 4.0 < float(both.step.overshoot_pct[0]) < 5.0
 
 
+@pytest.mark.parametrize("measurement, delay", [("instant", 0), ("mean", 1), ("mean", 2), ("instant", 1)])
+def test_a_chunk_of_the_sweep_is_the_same_bits_as_its_points_in_small_batches(measurement, delay):
+    """A sweep's chunk (CHUNK_POINTS points in one call) gives every point the same bits as
+    batches of 512 do: numpy's temporary elision (an unnamed temporary of 256 KiB or more
+    reused in place, the operands of a complex product swapped) must not reach the results,
+    which it did on the delayed loops (_numerics, above expand_roots)."""
+    from _references import _leaves
+    from dieselz.sweep import CHUNK_POINTS
+    e = load_spec(SPEC).engine
+    kw = dict(cylinders=e.cylinders, stroke=e.stroke, rpm=e.rpm, power_kw=e.power_kw,
+              fuel_rate_kg_s=e.fuel_rate_kg_s, rack=e.rack, inertia_kgm2=e.inertia_kgm2,
+              speed_measurement=measurement, computation_delay=delay, cross_check=False)
+    T = np.linspace(0.002, 1.0, CHUNK_POINTS)
+    whole = dict(_leaves(design_points(**kw, period_s=T)))
+    parts = [dict(_leaves(design_points(**kw, period_s=T[i:i + 512]))) for i in range(0, T.size, 512)]
+    for name, value in whole.items():
+        if value.dtype.kind in "fc":
+            small = np.concatenate([p[name] for p in parts])
+            assert value.tobytes() == small.tobytes(), name
+
+
 def test_batch_of_mixed_orders_equals_each_point_alone():
     """One vectorised call over plants of orders 2 to 6 equals each point designed alone."""
     e = load_spec(SPEC).engine
