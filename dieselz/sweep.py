@@ -39,7 +39,8 @@ __all__ = [
 ]
 
 # Points per design_points batch. A chunk has a fixed cost of some 5 ms (the core's few
-# thousand numpy calls, whatever their length: a 1-point chunk takes as long as a 16-point one),
+# thousand numpy calls, whatever their length: a 1-point chunk takes 5-7 ms, nearly as long as
+# a 16-point one),
 # so longer chunks spread it thinner: 74.5k instructions a point at 4,096, 65.9k at 8,192,
 # 64.3k at 16,384 on the ideal loop, 241.5k / 222.8k / 215.3k on the mean + one-firing loop
 # (callgrind, one chunk). 8,192 takes most of that for half the memory of 16,384; fresh-process
