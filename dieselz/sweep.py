@@ -40,11 +40,13 @@ __all__ = [
 
 # Points per design_points batch. A chunk has a fixed cost of some 5 ms (the core's few
 # thousand numpy calls, whatever their length: a 1-point chunk takes 5-7 ms, nearly as long as
-# a 16-point one),
-# so longer chunks spread it thinner: 74.5k instructions a point at 4,096, 65.9k at 8,192,
-# 64.3k at 16,384 on the ideal loop, 241.5k / 222.8k / 215.3k on the mean + one-firing loop
-# (callgrind, one chunk). 8,192 takes most of that for half the memory of 16,384; fresh-process
-# wall times (bench/, section 2) put 8,192 and 16,384 level, ahead of 4,096.
+# a 16-point one), so longer chunks spread it thinner: 74.5k instructions a point at 4,096,
+# 65.9k at 8,192 and 64.3k at 16,384 on the ideal loop, 241.5k / 222.8k / 215.3k on the mean +
+# one-firing loop (callgrind, one chunk). 8,192 takes most of that for half the memory of
+# 16,384. In wall time, interleaved fresh-process runs put 8,192 ahead of 4,096 (6.9 against
+# 7.7 us a point on the ideal loop, 18.2 against 20.9 on the mean + one-firing loop, glibc's
+# default malloc, medians of 5); bench/'s section 2 cannot tell the three apart from one run
+# to the next.
 CHUNK_POINTS = 8192
 FULL_RACK = 1.0            # full rack travel; the propeller law above it is a row with a reason
 PROGRESS_AFTER_S = 1.0     # the progress bar appears once a sweep has run this long
