@@ -415,9 +415,9 @@ def _real_root(monic, iterations=200):
             # (a 0.02-0.6 s sweep of the 5RTA58) 92 % of the rows are done after 8 steps and
             # the last few bisect for 50 more. Real arithmetic, elementwise: the same bits
             # whichever rows are taken.
-            rows = np.nonzero(~done)
-            if not rows[0].size:
+            if np.all(done):
                 break
+            rows = slice(None) if not np.any(done) else np.nonzero(~done)
             xr, lo_r, hi_r, monic_r = x[rows], lo[rows], hi[rows], monic[rows]
             f = horner(monic_r, xr)
             lo_r = np.where(f < 0, xr, lo_r)
