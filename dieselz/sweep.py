@@ -43,10 +43,10 @@ __all__ = [
 # a 16-point one), so longer chunks spread it thinner: 74.5k instructions a point at 4,096,
 # 65.9k at 8,192 and 64.3k at 16,384 on the ideal loop, 241.5k / 222.8k / 215.3k on the mean +
 # one-firing loop (callgrind, one chunk). 8,192 takes most of that for half the memory of
-# 16,384. In wall time, interleaved fresh-process runs put 8,192 ahead of 4,096 (6.9 against
-# 7.7 us a point on the ideal loop, 18.2 against 20.9 on the mean + one-firing loop, glibc's
-# default malloc, medians of 5); bench/'s section 2 cannot tell the three apart from one run
-# to the next.
+# 16,384. In wall time, interleaved fresh-process runs of the chunk change alone put 8,192
+# ahead of 4,096 (6.9 against 7.7 us a point on the ideal loop, 18.2 against 20.9 on the mean
+# + one-firing loop, glibc's default malloc, medians of 5); bench/'s section 2 cannot tell the
+# three apart from one run to the next.
 CHUNK_POINTS = 8192
 FULL_RACK = 1.0            # full rack travel; the propeller law above it is a row with a reason
 PROGRESS_AFTER_S = 1.0     # the progress bar appears once a sweep has run this long

@@ -678,11 +678,6 @@ def _draw_png(job):
         return exc
 
 
-def _draw_pngs(jobs):
-    """``_draw_png`` of each of ``jobs``, in order (the child's share)."""
-    return [_draw_png(job) for job in jobs]
-
-
 _INTERRUPTED = 130               # the child's exit status after a Ctrl-C (the shell's 128 + SIGINT)
 
 
@@ -701,7 +696,7 @@ def _picklable(result):
 
 
 def _fork_drawing(jobs):
-    """Fork a child that draws ``jobs`` (``_draw_pngs``) and sends back the list of their PNGs
+    """Fork a child that draws ``jobs`` (``_draw_png`` each, in order) and sends back the list of their PNGs
     (or exceptions) pickled through a pipe; returns ``(pid, read_fd)`` for ``_collect``. The
     child ends with ``os._exit``: nothing of this process (buffers, atexit) runs twice.
 
@@ -726,7 +721,7 @@ def _fork_drawing(jobs):
             signal.pthread_sigmask(signal.SIG_SETMASK, mask)
             import gc
             gc.disable()          # it lives for a fraction of a second: no cyclic collections
-            data = pickle.dumps([_picklable(x) for x in _draw_pngs(jobs)])
+            data = pickle.dumps([_picklable(_draw_png(job)) for job in jobs])
             with os.fdopen(write_fd, "wb") as fh:
                 fh.write(data)
             status = 0
