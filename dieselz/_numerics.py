@@ -12,7 +12,7 @@ from math import factorial
 import numpy as np
 
 __all__ = ["exp_dd1", "exp_dd", "exp_dd2", "exp_phi2", "exp_dd3", "polymul", "horner", "polyval", "expand_roots", "poly_roots_small",
-           "distinct_ints", "horner_on_quadratic"]
+           "distinct_ints", "horner_on_quadratic", "vandermonde_solve"]
 
 
 def exp_dd1(a):
@@ -629,6 +629,35 @@ def horner_on_quadratic(coeffs, s, t):
     for i in range(1, coeffs.shape[-1]):
         u, v = u * s + v, coeffs[..., i] - u * t
     return u, v
+
+
+def vandermonde_solve(nodes, f):
+    """g of the Vandermonde systems sum_i g_i nodes_i^k = f_k, k = 0 .. n-1 (V g = f with
+    V[k, i] = nodes_i^k), batched over the leading axes of ``nodes`` and ``f`` (..., n), by
+    the Bjorck-Pereyra algorithm (Golub and Van Loan, Matrix Computations, Algorithm 4.6.2):
+    n^2 elementwise operations on the batch, no LAPACK call and no matrix. The nodes of a
+    row must be distinct (it divides by their differences); a row's result does not depend
+    on its batch (every product and quotient out of place, the batch on the contiguous axis).
+
+    Bjorck and Pereyra's algorithm is as accurate as Gaussian elimination on these systems or
+    more (Higham, Accuracy and Stability of Numerical Algorithms, ch. 22); the step horizon's
+    residues agree with LAPACK's to ~1e-14 (tests)."""
+    nodes = np.asarray(nodes)
+    f = np.asarray(f)
+    n = nodes.shape[-1]
+    shape = np.broadcast_shapes(nodes.shape[:-1], f.shape[:-1])
+    dtype = np.result_type(nodes, f, 1.0)
+    x = np.ascontiguousarray(np.moveaxis(np.broadcast_to(nodes, shape + (n,)), -1, 0), dtype=dtype)
+    g = np.array(np.moveaxis(np.broadcast_to(f, shape + (n,)), -1, 0), dtype=dtype, order="C")
+    for k in range(n - 1):                      # Newton's divided differences, as in (4.6.2)
+        for i in range(n - 1, k, -1):
+            g[i] = g[i] - np.multiply(x[k], g[i - 1])
+    for k in range(n - 2, -1, -1):              # and back to the monomial basis's dual
+        for i in range(k + 1, n):
+            g[i] = np.divide(g[i], x[i] - x[i - k - 1])
+        for i in range(k, n - 1):
+            g[i] = g[i] - g[i + 1]
+    return np.moveaxis(g, 0, -1)
 
 
 def polyval(coeffs, z):

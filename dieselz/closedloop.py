@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._numerics import last_all, last_any, last_argmax, last_max, poly_roots_small, polymul
+from ._numerics import last_all, last_any, last_argmax, last_max, poly_roots_small, polymul, vandermonde_solve
 from .design import Controller, damping_of
 from .sampling import SampledPlant
 
@@ -157,16 +157,19 @@ _MAX_SAMPLES = 1 << 22
 
 
 def modal_system(poles, stable):
-    """(lam, distinct, vander) of a closed loop's poles, for ``_horizon``: shared by every
-    response of one loop (the set-point and the load step have the same poles)."""
+    """(lam, distinct, nodes) of a closed loop's poles, for ``_horizon``: shared by every
+    response of one loop (the set-point and the load step have the same poles). ``nodes``
+    are the poles where they are distinct, 0, 1, .. n-1 elsewhere (rows whose residues
+    ``_horizon`` finds otherwise or not at all)."""
     size = poles.shape[-1]
     lam = np.where(stable[..., None], poles, 0.0).astype(complex)
-    gap = np.abs(lam[..., :, None] - lam[..., None, :]) + np.eye(size)
     scale = np.maximum(last_max(np.abs(lam)), 1e-300)
-    distinct = stable & last_all(gap > 1e-8 * scale[..., None, None], axes=2)
-    vander = lam[..., None, :] ** np.arange(size)[:, None]
-    vander = np.where(distinct[..., None, None], vander, np.eye(size))
-    return lam, distinct, vander
+    distinct = np.array(stable, dtype=bool, copy=True)
+    for i in range(size):
+        for j in range(i + 1, size):
+            distinct &= np.abs(lam[..., i] - lam[..., j]) > 1e-8 * scale
+    nodes = np.where(distinct[..., None], lam, np.arange(size))
+    return lam, distinct, nodes
 
 
 def _horizon(poles, a_s, e0, c_s, stable, tail=_TAIL, modal=None):
@@ -174,17 +177,18 @@ def _horizon(poles, a_s, e0, c_s, stable, tail=_TAIL, modal=None):
     of the unit step's final value; an array: per row).
 
     The error response c A^k e0 = sum_i g_i lambda_i^k; the g_i solve the Vandermonde
-    system of its first n samples (cheaper than eigenvectors). Points whose poles are
-    (nearly) repeated, where that system is singular, take the eigenvector route.
+    system of its first n samples (cheaper than eigenvectors; Bjorck and Pereyra's
+    algorithm, ``vandermonde_solve``). Points whose poles are (nearly) repeated, where that
+    system is singular, take the eigenvector route.
     """
     size = a_s.shape[-1]
-    lam, distinct, vander = modal_system(poles, stable) if modal is None else modal
+    lam, distinct, nodes = modal_system(poles, stable) if modal is None else modal
     lam = lam.copy()
     rows = [c_s]
     for _ in range(size - 1):
         rows.append(np.einsum("...i,...ij->...j", rows[-1], a_s))
     first = np.einsum("...ki,...i->...k", np.stack(rows, axis=-2), e0)        # c A^k e0, k < n
-    g = np.abs(np.linalg.solve(vander, first[..., None].astype(complex))[..., 0])
+    g = np.abs(vandermonde_solve(nodes, first))
     repeated = stable & ~distinct
     if np.any(repeated):
         ev, vecs = np.linalg.eig(a_s[repeated])

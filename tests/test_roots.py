@@ -137,8 +137,20 @@ LOOPS = {
 PERIODS = np.logspace(-6, 3, 46)
 
 
+_DESIGNED = {}
+
+
+def _designed(loop):
+    """``_run(loop, True)``, once a module: the default path's design of the loop over PERIODS."""
+    if loop not in _DESIGNED:
+        assert _numerics.CLOSED_FORMS
+        _DESIGNED[loop] = _run(loop, True, None)
+    return _DESIGNED[loop]
+
+
 def _run(loop, closed_forms, monkeypatch):
-    monkeypatch.setattr(_numerics, "CLOSED_FORMS", closed_forms)
+    if monkeypatch is not None:
+        monkeypatch.setattr(_numerics, "CLOSED_FORMS", closed_forms)
     kw = dict(LOOPS[loop])
     engine = kw.pop("engine")
     if kw.get("natural_frequency_rad_s", 0.0) is None:
@@ -154,7 +166,7 @@ ROUNDING_REGIME_S = 1e-3
 
 @pytest.mark.parametrize("loop", list(LOOPS))
 def test_pipeline_closed_forms_against_lapack_from_1e_6_to_1e3_s(loop, monkeypatch):
-    fast = _run(loop, True, monkeypatch)
+    fast = _designed(loop)
     plain = _run(loop, False, monkeypatch)
     regular = PERIODS >= ROUNDING_REGIME_S
     assert_array_equal(fast.status[regular], plain.status[regular])
@@ -772,3 +784,172 @@ def test_real_root_of_an_odd_polynomial(degree):
     x = _numerics._real_root(desc)
     terms = _numerics.horner(np.abs(desc), np.abs(x))
     assert np.all(np.abs(_numerics.horner(desc, x)) <= 64 * np.finfo(float).eps * terms)
+
+
+# ------------------------------------------- the step horizon's Vandermonde system (Bjorck-Pereyra)
+
+def _vandermonde(nodes):
+    """V[k, i] = nodes_i^k, built by numpy's powers (independent of the algorithm)."""
+    n = nodes.shape[-1]
+    return nodes[..., None, :] ** np.arange(n)[:, None]
+
+
+def _random_nodes(n, kind, rows=3000):
+    """Distinct nodes of the kinds a closed loop has: in the unit disc, real, over decades, close."""
+    if kind == "disc":
+        return RNG.uniform(0.0, 1.0, (rows, n)) * np.exp(1j * RNG.uniform(-np.pi, np.pi, (rows, n)))
+    if kind == "real":
+        return RNG.uniform(-1.0, 1.0, (rows, n)) + 0j
+    if kind == "decades":                   # moduli from 1e-6 to 1 (fast delayed poles beside slow ones)
+        return 10.0 ** RNG.uniform(-6, 0, (rows, n)) * np.exp(1j * RNG.uniform(-np.pi, np.pi, (rows, n)))
+    # "close": a conjugate pair near z = 1 and a real pole 1e-6 from its real part
+    pair = (1.0 - 10.0 ** RNG.uniform(-4, -1, rows)) * np.exp(1j * 10.0 ** RNG.uniform(-3, -1, rows))
+    nodes = [pair, np.conj(pair), pair.real + 1e-6] + [RNG.uniform(-0.5, 0.5, rows) + 0j for _ in range(n - 3)]
+    return np.stack(nodes[:n], axis=-1)
+
+
+def _lagrange_solution(nodes, f):
+    """The solution of V g = f in 80-bit arithmetic (numpy's clongdouble) from Lagrange's
+    form, an independent construction: g_i = sum_k f_k l_ik / prod_{j != i} (x_i - x_j), the
+    l_ik the coefficients (ascending) of prod_{j != i} (x - x_j)."""
+    x = nodes.astype(np.clongdouble)
+    f = f.astype(np.clongdouble)
+    n = x.shape[-1]
+    g = np.zeros_like(x)
+    for i in range(n):
+        coef = np.zeros(x.shape[:-1] + (n,), dtype=np.clongdouble)   # ascending powers
+        coef[..., 0] = 1.0
+        denom = np.ones(x.shape[:-1], dtype=np.clongdouble)
+        for j in range(n):
+            if j == i:
+                continue
+            coef[..., 1:] = coef[..., :-1] - x[..., j, None] * coef[..., 1:]
+            coef[..., 0] = -x[..., j] * coef[..., 0]
+            denom = denom * (x[..., i] - x[..., j])
+        # (x - x_j) products built as coef <- x coef - x_j coef: the shift is into higher powers
+        g[..., i] = np.sum(coef * f, axis=-1) / denom
+    return g
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 6])
+@pytest.mark.parametrize("kind", ["disc", "real", "decades", "close"])
+def test_vandermonde_solve_is_as_accurate_as_lapacks_solve(n, kind):
+    """``_numerics.vandermonde_solve`` (Bjorck and Pereyra's algorithm, which the step horizon
+    takes instead of LAPACK's batched LU) and ``np.linalg.solve`` on the matrix of powers,
+    each against the solution in 80-bit arithmetic from Lagrange's form: within 1e-9 of the
+    solution's size where the system is well conditioned, within its condition number times
+    1e-14 (LAPACK's own bound) everywhere, and as accurate as LAPACK over the batch."""
+    if kind == "close" and n < 3:
+        pytest.skip("the close kind has three nodes or more")
+    nodes = _random_nodes(n, kind)
+    f = RNG.standard_normal(nodes.shape) + 1j * RNG.standard_normal(nodes.shape)
+    V = _vandermonde(nodes)
+    ref = _lagrange_solution(nodes, f)
+    size = np.max(np.abs(ref), axis=-1).astype(float)
+    lapack = np.linalg.solve(V, f[..., None])[..., 0]
+    got = _numerics.vandermonde_solve(nodes, f)
+    err = np.max(np.abs(got - ref), axis=-1).astype(float) / size
+    err_lapack = np.max(np.abs(lapack - ref), axis=-1).astype(float) / size
+    cond = np.linalg.cond(V)
+    assert np.all(err <= np.maximum(1e-13, 1e-14 * cond)), (np.max(err), np.max(cond))
+    assert np.all(err[cond < 1e4] <= 1e-9)
+    assert np.max(err) <= 2.0 * np.max(err_lapack) + 1e-15
+    assert np.median(err) <= 2.0 * np.median(err_lapack) + 1e-16
+
+
+def test_vandermonde_solve_real_nodes_and_a_batch_shape():
+    """Real nodes and values give real solutions; leading axes of any shape; one node: f itself."""
+    nodes = RNG.uniform(-1.0, 1.0, (4, 5, 3))
+    f = RNG.standard_normal((4, 5, 3))
+    got = _numerics.vandermonde_solve(nodes, f)
+    assert got.dtype == float and got.shape == (4, 5, 3)
+    assert_allclose(got, np.linalg.solve(_vandermonde(nodes), f[..., None])[..., 0], rtol=1e-10, atol=1e-12)
+    assert_array_equal(_numerics.vandermonde_solve(np.array([[0.3]]), np.array([[2.0]])), [[2.0]])
+
+
+def test_vandermonde_solve_each_row_is_the_same_bits_alone():
+    """A row's solution does not depend on its batch (numpy's complex loops over long arrays
+    round otherwise than over short ones where a product is taken in place): 8,192 rows against
+    each row alone and in batches of 7."""
+    nodes = _random_nodes(5, "disc", 8192)
+    f = RNG.standard_normal(nodes.shape) + 1j * RNG.standard_normal(nodes.shape)
+    whole = _numerics.vandermonde_solve(nodes, f)
+    for i in RNG.choice(8192, 200, replace=False):
+        assert_array_equal(_numerics.vandermonde_solve(nodes[i:i + 1], f[i:i + 1]), whole[i:i + 1])
+    sevens = np.concatenate([_numerics.vandermonde_solve(nodes[i:i + 7], f[i:i + 7]) for i in range(0, 8192, 7)])
+    assert_array_equal(sevens, whole)
+
+
+def test_modal_system_flags_the_rows_whose_poles_are_not_distinct():
+    """``closedloop.modal_system``: a row is distinct where it is stable and every two of its
+    poles are more than 1e-8 of the largest modulus apart (the whole matrix of differences,
+    as numpy builds it here); its nodes are the poles there, and distinct numbers elsewhere."""
+    from dieselz.closedloop import modal_system
+    n, rows = 4, 5000
+    poles = _random_nodes(n, "disc", rows)
+    gap = 10.0 ** RNG.uniform(-11, -5, rows)               # about half the rows not distinct
+    poles[:, 1] = poles[:, 0] + gap * np.exp(1j * RNG.uniform(0, 2 * np.pi, rows))
+    stable = RNG.uniform(size=rows) < 0.9
+    lam, distinct, nodes = modal_system(poles, stable)
+    lam_want = np.where(stable[:, None], poles, 0.0)
+    diff = np.abs(lam_want[:, :, None] - lam_want[:, None, :]) + np.eye(n)
+    scale = np.maximum(np.max(np.abs(lam_want), axis=-1), 1e-300)
+    want = stable & np.all(diff > 1e-8 * scale[:, None, None], axis=(-2, -1))
+    assert 0.3 * rows < np.count_nonzero(want) < 0.7 * rows
+    assert_array_equal(distinct, want)
+    assert_array_equal(lam, lam_want)
+    assert_array_equal(nodes[want], poles[want])
+    assert_array_equal(nodes[~want], np.broadcast_to(np.arange(n), (np.count_nonzero(~want), n)))
+
+
+def _lapack_vandermonde(nodes, f):
+    return np.linalg.solve(_vandermonde(nodes), f[..., None].astype(complex))[..., 0]
+
+
+@pytest.mark.parametrize("loop", list(LOOPS))
+def test_the_step_horizon_by_bjorck_pereyra_is_lapacks_from_1e_6_to_1e3_s(loop, monkeypatch):
+    """Through the pipeline at periods from 1e-6 to 1e3 s: the step horizon from Bjorck and
+    Pereyra's algorithm against the one from LAPACK's solve of the matrix of powers (the path
+    before). The number of samples it asks for is the same from ROUNDING_REGIME_S up, or one
+    apart on a few points, where the largest term of the bound is a mode whose residue is at
+    rounding level (the cancelled pair's). Below it the poles crowd z = 1, the system's
+    condition number is 1e7-1e11, and a small residue of a pole near 1 is known to a few
+    digits by either solve (Bjorck and Pereyra's nearer the 80-bit solution on most rows,
+    measured), so that their horizons differ by up to 3 % there. The step metrics, which the
+    horizon is for (it says how long to simulate, to 1e-10 of the final value), are the same
+    bits from 1e-4 s up (below, each path simulates 0.1-4 million samples a point)."""
+    from dieselz import closedloop
+    d = _designed(loop)
+    lp = d.loop
+    fast, plain = np.full(len(PERIODS), np.nan), np.full(len(PERIODS), np.nan)
+    # each order's rows apart (the batch's loops are NaN-padded to the largest), as the pipeline
+    sizes = np.count_nonzero(np.isfinite(lp.c_s), axis=-1)
+    for size in np.unique(sizes):
+        rows = np.nonzero(sizes == size)[0]
+        ok = lp.stable[rows]
+        a = np.where(ok[:, None, None], lp.a_s[rows, :size, :size], 0.0)
+        c = np.where(ok[:, None], lp.c_s[rows, :size], 0.0)
+        b = np.where(ok[:, None], lp.b_s[rows, :size], 0.0)
+        e0 = -np.linalg.solve(np.eye(size) - a, b[..., None])[..., 0]
+        poles = lp.poles[rows, :size]
+        fast[rows] = closedloop._horizon(poles, a, e0, c, ok)
+        with monkeypatch.context() as m:
+            m.setattr(closedloop, "vandermonde_solve", _lapack_vandermonde)
+            plain[rows] = closedloop._horizon(poles, a, e0, c, ok)
+    assert_array_equal(np.isfinite(fast), np.isfinite(plain))
+    assert np.count_nonzero(np.isfinite(fast)) >= 10
+    n_fast, n_plain = (np.nan_to_num(k, nan=0.0).astype(np.int64) for k in (fast, plain))
+    regular = PERIODS >= ROUNDING_REGIME_S
+    apart = np.abs(n_fast - n_plain)[regular]
+    assert np.all(apart <= 1)
+    assert np.count_nonzero(apart) <= max(1, np.count_nonzero(regular) // 20)
+    assert np.all(np.abs(n_fast - n_plain) <= 0.03 * np.maximum(n_plain, 1))
+    quick = PERIODS >= 1e-4
+    kw = dict(LOOPS[loop])
+    engine = kw.pop("engine")
+    if kw.get("natural_frequency_rad_s", 0.0) is None:
+        kw["natural_frequency_rad_s"] = np.nan
+    monkeypatch.setattr(closedloop, "vandermonde_solve", _lapack_vandermonde)
+    before = design_points(**engine, **kw, period_s=PERIODS[quick])
+    for name in ("overshoot_pct", "settling_time_s", "rise_time_s", "peak_time_s", "final_value"):
+        assert_array_equal(getattr(d.step, name)[quick], getattr(before.step, name), err_msg=name)
