@@ -645,6 +645,8 @@ def vandermonde_solve(nodes, f):
     nodes = np.asarray(nodes)
     f = np.asarray(f)
     n = nodes.shape[-1]
+    if f.shape[-1:] != (n,):
+        raise ValueError(f"vandermonde_solve: {n} nodes, but f's last axis has length {f.shape[-1:]}")
     shape = np.broadcast_shapes(nodes.shape[:-1], f.shape[:-1])
     dtype = np.result_type(nodes, f, 1.0)
     x = np.ascontiguousarray(np.moveaxis(np.broadcast_to(nodes, shape + (n,)), -1, 0), dtype=dtype)

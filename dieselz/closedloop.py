@@ -164,10 +164,12 @@ def modal_system(poles, stable):
     size = poles.shape[-1]
     lam = np.where(stable[..., None], poles, 0.0).astype(complex)
     scale = np.maximum(last_max(np.abs(lam)), 1e-300)
-    distinct = np.array(stable, dtype=bool, copy=True)
+    # every two poles more than 1e-8 of the largest modulus apart (and, as the whole matrix of
+    # differences had it on its diagonal, that modulus finite and below 1e8)
+    distinct = stable & (1.0 > 1e-8 * scale)
     for i in range(size):
         for j in range(i + 1, size):
-            distinct &= np.abs(lam[..., i] - lam[..., j]) > 1e-8 * scale
+            distinct = distinct & (np.abs(lam[..., i] - lam[..., j]) > 1e-8 * scale)
     nodes = np.where(distinct[..., None], lam, np.arange(size))
     return lam, distinct, nodes
 

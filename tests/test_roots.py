@@ -858,25 +858,33 @@ def test_vandermonde_solve_is_as_accurate_as_lapacks_solve(n, kind):
 
 
 def test_vandermonde_solve_real_nodes_and_a_batch_shape():
-    """Real nodes and values give real solutions; leading axes of any shape; one node: f itself."""
+    """Real nodes and values give real solutions; leading axes of any shape, broadcast; one
+    node: f itself; values of another length than the nodes: an error, not a broadcast."""
     nodes = RNG.uniform(-1.0, 1.0, (4, 5, 3))
     f = RNG.standard_normal((4, 5, 3))
     got = _numerics.vandermonde_solve(nodes, f)
     assert got.dtype == float and got.shape == (4, 5, 3)
     assert_allclose(got, np.linalg.solve(_vandermonde(nodes), f[..., None])[..., 0], rtol=1e-10, atol=1e-12)
     assert_array_equal(_numerics.vandermonde_solve(np.array([[0.3]]), np.array([[2.0]])), [[2.0]])
+    wide = _numerics.vandermonde_solve(nodes[:, :1], f[None, 0])              # (4, 1, 3) with (1, 5, 3)
+    assert wide.shape == (4, 5, 3)
+    assert_array_equal(wide[2], _numerics.vandermonde_solve(np.broadcast_to(nodes[2, :1], (5, 3)), f[0]))
+    with pytest.raises(ValueError, match="last axis"):
+        _numerics.vandermonde_solve(nodes, f[..., :1])
 
 
 def test_vandermonde_solve_each_row_is_the_same_bits_alone():
     """A row's solution does not depend on its batch (numpy's complex loops over long arrays
-    round otherwise than over short ones where a product is taken in place): 8,192 rows against
-    each row alone and in batches of 7."""
-    nodes = _random_nodes(5, "disc", 8192)
+    round otherwise than over short ones where a product is taken in place, and it reuses an
+    unnamed temporary of 256 KiB or more in place): 20,000 rows, 320 KiB a node's plane,
+    against each row alone and in batches of 7."""
+    rows = 20_000
+    nodes = _random_nodes(5, "disc", rows)
     f = RNG.standard_normal(nodes.shape) + 1j * RNG.standard_normal(nodes.shape)
     whole = _numerics.vandermonde_solve(nodes, f)
-    for i in RNG.choice(8192, 200, replace=False):
+    for i in RNG.choice(rows, 200, replace=False):
         assert_array_equal(_numerics.vandermonde_solve(nodes[i:i + 1], f[i:i + 1]), whole[i:i + 1])
-    sevens = np.concatenate([_numerics.vandermonde_solve(nodes[i:i + 7], f[i:i + 7]) for i in range(0, 8192, 7)])
+    sevens = np.concatenate([_numerics.vandermonde_solve(nodes[i:i + 7], f[i:i + 7]) for i in range(0, rows, 7)])
     assert_array_equal(sevens, whole)
 
 
@@ -900,6 +908,12 @@ def test_modal_system_flags_the_rows_whose_poles_are_not_distinct():
     assert_array_equal(lam, lam_want)
     assert_array_equal(nodes[want], poles[want])
     assert_array_equal(nodes[~want], np.broadcast_to(np.arange(n), (np.count_nonzero(~want), n)))
+    # a NaN, an infinite or a huge pole in a row called stable (none such reaches it from the
+    # pipeline, whose stable rows have every |pole| < 1) is not distinct, as before; a
+    # ``stable`` that broadcasts against the poles is taken
+    odd = np.array([[np.nan], [np.inf], [1e9], [0.5]], dtype=complex)
+    assert_array_equal(modal_system(odd, np.ones(4, bool))[1], [False, False, False, True])
+    assert_array_equal(modal_system(poles[:3], np.array([True]))[1], modal_system(poles[:3], np.ones(3, bool))[1])
 
 
 def _lapack_vandermonde(nodes, f):
