@@ -13,7 +13,7 @@ from math import comb
 import numpy as np
 
 from ._numerics import (_companion_roots, distinct_ints, horner, last_all, last_any, last_argmax, last_argmin, last_max,
-                        poly_roots_small, polymul)
+                        poly_roots_small, polymul, select)
 from .design import cancelled_denominator
 
 __all__ = ["Margins", "open_loop", "open_loop_cancelled", "open_loop_at_w", "margins", "sensitivity_peak", "w_to_rad_s"]
@@ -114,11 +114,11 @@ def _positive_real_roots(asc, guesses=0):
     c = asc / scale
     lead = c[..., -1]
     tiny = np.abs(lead) < 1e-14
-    lead = np.where(tiny, np.where(lead < 0, -1e-14, 1e-14), lead)
+    lead = select(tiny, select(lead < 0, -1e-14, 1e-14), lead)
     desc = c[..., ::-1].copy()
     desc[..., 0] = lead
     finite = last_all(np.isfinite(desc))
-    safe = np.where(finite[..., None], desc, np.eye(1, deg + 1, 0)[0])
+    safe = select(finite[..., None], desc, np.eye(1, deg + 1, 0)[0])
     counts = np.broadcast_to(np.asarray(guesses, dtype=int), batch)
     roots = np.empty(batch + (deg,), complex)
     for count in distinct_ints(counts):                # rows apart by their factor count
@@ -141,7 +141,7 @@ def _positive_real_roots(asc, guesses=0):
         f = horner(desc[..., None, :], v)
         df = horner(ddesc[..., None, :], v)
         with np.errstate(invalid="ignore", divide="ignore"):
-            step = np.where(df != 0, f / df, 0.0)
+            step = select(df != 0, f / df, 0.0)
         v = np.where(np.abs(step) < 0.1 * np.abs(v), v - step, v)
     return np.where(v > 0, v, np.nan)
 
