@@ -105,6 +105,10 @@ def distinct_ints(values):
     return s[keep]
 
 
+# the operands select copies itself: arrays and numbers (a list, a string, None: np.where's)
+_SELECTABLE = (np.ndarray, np.generic, bool, int, float, complex)
+
+
 def select(cond, x, y):
     """``np.where(cond, x, y)``, the same array (values, dtype, shape), without np.where's
     per-element work where the boolean ``cond`` is all true or all false: a copy of ``x`` (or
@@ -113,7 +117,7 @@ def select(cond, x, y):
     point stable, every coefficient finite): np.where was 8 % of the ideal loop's instructions
     (callgrind), three quarters of its elements under a uniform condition."""
     cond = np.asarray(cond)
-    if cond.dtype == bool and cond.size:
+    if cond.dtype == bool and cond.size and isinstance(x, _SELECTABLE) and isinstance(y, _SELECTABLE):
         pick = x if cond.all() else y if not cond.any() else None
         if pick is not None:
             out = np.empty(np.broadcast(cond, x, y).shape, dtype=np.result_type(x, y))

@@ -401,6 +401,10 @@ def test_select_is_np_where():
                 assert_array_equal(got, want)
                 checked += 1
     assert checked > 5000
+    # operands that are not arrays or numbers are np.where's own
+    for x, y in (([1, 2, 3], 0.5), ("ab", "c"), (None, 1.0)):
+        assert_array_equal(_numerics.select(np.ones(3, bool), x, y), np.where(np.ones(3, bool), x, y))
+        assert _numerics.select(np.zeros(3, bool), x, y).dtype == np.where(np.zeros(3, bool), x, y).dtype
     # a condition that is not boolean is np.where's own (truth values)
     assert_array_equal(_numerics.select(np.array([0.0, 2.0, np.nan]), 1, 7), [7, 1, 1])
     # a fresh array, never one of the operands
