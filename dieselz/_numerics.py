@@ -666,9 +666,10 @@ def vandermonde_solve(nodes, f):
     row must be distinct (it divides by their differences); a row's result does not depend
     on its batch (every product and quotient out of place, the batch on the contiguous axis).
 
-    Bjorck and Pereyra's algorithm is as accurate as Gaussian elimination on these systems or
-    more (Higham, Accuracy and Stability of Numerical Algorithms, ch. 22); the step horizon's
-    residues agree with LAPACK's to ~1e-14 (tests)."""
+    Its forward error is often far below Gaussian elimination's on these systems (Higham,
+    Accuracy and Stability of Numerical Algorithms, ch. 22); against an 80-bit solution it is
+    as accurate as LAPACK's LU of the matrix of powers or more, on the kinds of node sets a
+    closed loop has (tests)."""
     nodes = np.asarray(nodes)
     f = np.asarray(f)
     n = nodes.shape[-1]
@@ -678,10 +679,10 @@ def vandermonde_solve(nodes, f):
     dtype = np.result_type(nodes, f, 1.0)
     x = np.ascontiguousarray(np.moveaxis(np.broadcast_to(nodes, shape + (n,)), -1, 0), dtype=dtype)
     g = np.array(np.moveaxis(np.broadcast_to(f, shape + (n,)), -1, 0), dtype=dtype, order="C")
-    for k in range(n - 1):                      # Newton's divided differences, as in (4.6.2)
+    for k in range(n - 1):                      # g <- L_k g, the lower bidiagonal factors
         for i in range(n - 1, k, -1):
             g[i] = g[i] - np.multiply(x[k], g[i - 1])
-    for k in range(n - 2, -1, -1):              # and back to the monomial basis's dual
+    for k in range(n - 2, -1, -1):              # then the diagonal and upper bidiagonal ones
         for i in range(k + 1, n):
             g[i] = np.divide(g[i], x[i] - x[i - k - 1])
         for i in range(k, n - 1):
