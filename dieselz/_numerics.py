@@ -112,10 +112,10 @@ _SELECTABLE = (np.ndarray, np.generic, bool, int, float, complex)
 def select(cond, x, y):
     """``np.where(cond, x, y)``, the same array (values, dtype, shape), without np.where's
     per-element work where the boolean ``cond`` is all true or all false: a copy of ``x`` (or
-    ``y``) broadcast. Over a broadcast condition np.where costs some ten instructions an
-    element, a copy one or two, and most of the core's masks are uniform on a chunk (every
-    point stable, every coefficient finite): np.where was 8 % of the ideal loop's instructions
-    (callgrind), three quarters of its elements under a uniform condition."""
+    ``y``) broadcast. np.where took 4.9k of the ideal loop's 59.9k instructions a point, some
+    11 an element, three quarters of its elements under a condition uniform on the chunk
+    (every point stable, every coefficient finite); the copies that replace those cost 1.3k
+    (callgrind)."""
     cond = np.asarray(cond)
     if cond.dtype == bool and cond.size and isinstance(x, _SELECTABLE) and isinstance(y, _SELECTABLE):
         pick = x if cond.all() else y if not cond.any() else None

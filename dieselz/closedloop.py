@@ -162,7 +162,7 @@ def modal_system(poles, stable):
     are the poles where they are distinct, 0, 1, .. n-1 elsewhere (rows whose residues
     ``_horizon`` finds otherwise or not at all)."""
     size = poles.shape[-1]
-    lam = select(stable[..., None], poles, 0.0).astype(complex)
+    lam = select(stable[..., None], poles, 0.0).astype(complex, copy=False)
     scale = np.maximum(last_max(np.abs(lam)), 1e-300)
     # every two poles more than 1e-8 of the largest modulus apart (and, as the whole matrix of
     # differences had it on its diagonal, that modulus finite and below 1e8)

@@ -887,9 +887,10 @@ def _lagrange_solution(nodes, f):
 def test_vandermonde_solve_is_as_accurate_as_lapacks_solve(n, kind):
     """``_numerics.vandermonde_solve`` (Bjorck and Pereyra's algorithm, which the step horizon
     takes instead of LAPACK's batched LU) and ``np.linalg.solve`` on the matrix of powers,
-    each against the solution in 80-bit arithmetic from Lagrange's form: within 1e-9 of the
-    solution's size where the system is well conditioned, within its condition number times
-    1e-14 (LAPACK's own bound) everywhere, and as accurate as LAPACK over the batch."""
+    each against the solution in 80-bit arithmetic from Lagrange's form: within 1e-13 of the
+    solution's size on every row of these node sets (3e-14 at worst, measured; LAPACK's
+    condition-number bound would allow 1e13 on the spread ones, where LAPACK itself is off by
+    up to 1.4), and as accurate as LAPACK over the batch."""
     if kind == "close" and n < 3:
         pytest.skip("the close kind has three nodes or more")
     nodes = _random_nodes(n, kind)
@@ -902,8 +903,7 @@ def test_vandermonde_solve_is_as_accurate_as_lapacks_solve(n, kind):
     err = np.max(np.abs(got - ref), axis=-1).astype(float) / size
     err_lapack = np.max(np.abs(lapack - ref), axis=-1).astype(float) / size
     cond = np.linalg.cond(V)
-    assert np.all(err <= np.maximum(1e-13, 1e-14 * cond)), (np.max(err), np.max(cond))
-    assert np.all(err[cond < 1e4] <= 1e-9)
+    assert np.all(err <= 1e-13), (np.max(err), np.max(cond))
     assert np.max(err) <= 2.0 * np.max(err_lapack) + 1e-15
     assert np.median(err) <= 2.0 * np.median(err_lapack) + 1e-16
 
