@@ -339,10 +339,13 @@ def test_a_chunk_of_the_sweep_is_the_same_bits_as_its_points_in_small_batches(me
     T = np.linspace(0.002, 1.0, CHUNK_POINTS)
     whole = dict(_leaves(design_points(**kw, period_s=T)))
     parts = [dict(_leaves(design_points(**kw, period_s=T[i:i + 512]))) for i in range(0, T.size, 512)]
+    compared = 0
     for name, value in whole.items():
-        if value.dtype.kind in "fc":
+        if value.dtype.kind in "fcbiuU" and value.ndim >= 1 and value.shape[0] == T.size:
             small = np.concatenate([p[name] for p in parts])
-            assert value.tobytes() == small.tobytes(), name
+            assert value.dtype == small.dtype and value.tobytes() == small.tobytes(), name
+            compared += 1
+    assert compared >= 40
 
 
 def test_batch_of_mixed_orders_equals_each_point_alone():
