@@ -705,8 +705,10 @@ def run(argv=None) -> None:
     that went away (``| head``) is quiet, as in the commands; any other failure to write stdout
     is bad output (exit 2), where Python itself would exit 120. (Click's own --help into a
     closed pipe exits 1, as it always did.)"""
+    from ._artist_docs import skip_artist_docs
     from ._blas import single_blas_thread
     single_blas_thread()                 # before any command imports numpy (dieselz._blas)
+    skip_artist_docs()                   # before any command imports matplotlib (dieselz._artist_docs)
     try:
         main(args=argv, prog_name="dieselz")
         code = 0

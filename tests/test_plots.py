@@ -213,3 +213,87 @@ def test_the_open_loop_figures_step_is_lfilters_to_the_bit():
         assert np.array_equal(pd._sampled_step(b, a, n), lfilter(np.concatenate([[0.0], b]), a, np.ones(n)))
     n = pd._LFILTER_SAMPLES + 1
     assert np.array_equal(pd._sampled_step(b, a, n), lfilter(np.concatenate([[0.0], b]), a, np.ones(n)))
+
+
+_EVERY_PNG = """
+import hashlib, json, os, sys
+if sys.argv[1] == "lean":
+    from dieselz._artist_docs import skip_artist_docs
+    assert skip_artist_docs()
+from dieselz.cli import main
+spec = {spec!r}
+engines = os.path.dirname(spec)
+for args in (["design", spec, "--out", "design"],
+             ["design", os.path.join(engines, "cat3516-genset.toml"), "--out", "placed"],
+             ["simulate", spec, "--out", "sim"],
+             ["check", os.path.join(engines, "cat3516-genset.toml"), "--rule", "iso8528-5:G2", "--out", "check"],
+             ["sweep", spec, "--period", "0.05:0.5:20", "--plot", "sweep.png", "--output", "sweep.csv"]):
+    main(args, standalone_mode=False)
+import matplotlib.artist, matplotlib.lines
+line = matplotlib.lines.Line2D([0, 1], [0, 1])
+line.set(color="red", lw=2.5)
+print(json.dumps({{
+    "png": {{os.path.join(d, f): hashlib.sha256(open(os.path.join(d, f), "rb").read()).hexdigest()
+            for d, _, fs in sorted(os.walk(".")) for f in sorted(fs) if f.endswith(".png")}},
+    "kwdoc_replaced": matplotlib.artist.kwdoc.__module__ == "dieselz._artist_docs",
+    "line2d_doc": matplotlib.lines.Line2D.set.__doc__,
+    "own_set": matplotlib.lines.Line2D.set is not matplotlib.artist.Artist.set,
+    "set_works": [line.get_color(), line.get_linewidth()]}}))
+"""
+
+
+def test_the_console_scripts_lean_matplotlib_draws_the_same_bytes(tmp_path):
+    """dieselz._artist_docs: the command line's matplotlib, without its artists' set()
+    documentation, draws every kind of PNG the commands write (the design's four, the placed
+    design's pole-zero map, sim.png, check.png, a sweep plot) to the same bytes as plain
+    matplotlib, each in its own fresh interpreter; set() still works, on a class of its own."""
+    code = _EVERY_PNG.format(spec=str(SPEC))
+    env = {k: v for k, v in os.environ.items() if k != "MPLBACKEND"}
+    runs = {}
+    for mode in ("plain", "lean"):
+        (tmp_path / mode).mkdir()
+        runs[mode] = subprocess.Popen([sys.executable, "-c", code, mode], cwd=tmp_path / mode, env=env,
+                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    seen = {}
+    for mode, proc in runs.items():
+        out, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, err
+        seen[mode] = json.loads(out.strip().splitlines()[-1])
+    plain, lean = seen["plain"], seen["lean"]
+    assert len(plain["png"]) == 11 and "./placed/polezero.png" in plain["png"]
+    assert lean["png"] == plain["png"]
+    assert lean["kwdoc_replaced"] and not plain["kwdoc_replaced"]
+    assert lean["line2d_doc"] is None and "Supported properties are" in plain["line2d_doc"]
+    assert lean["own_set"] and plain["own_set"]
+    assert lean["set_works"] == plain["set_works"] == ["red", 2.5]
+
+
+def test_the_console_script_asks_for_the_lean_matplotlib_and_the_library_does_not():
+    """dieselz.cli.run (the console script) calls skip_artist_docs before any command runs;
+    importing the library and drawing does not; and once matplotlib is imported, it is too late
+    and skip_artist_docs does nothing."""
+    probe = ("import matplotlib.artist as a; "
+             "print('lean' if a.kwdoc.__module__ == 'dieselz._artist_docs' else 'plain', flush=True)")
+    script = f"import dieselz.cli as c; c.main = lambda **k: exec({probe!r}); c.run([])"
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["lean"]
+    library = "import dieselz.plots.design, dieselz.pipeline; " + probe
+    out = subprocess.run([sys.executable, "-c", library], capture_output=True, text=True, timeout=120)
+    assert out.stdout.split() == ["plain"], out.stderr
+    late = ("import matplotlib.figure; from dieselz._artist_docs import skip_artist_docs; "
+            "import sys; print(skip_artist_docs(), any(f.__name__ == '_ArtistFinder' for f in sys.meta_path "
+            "if hasattr(f, '__name__')))")
+    out = subprocess.run([sys.executable, "-c", late], capture_output=True, text=True, timeout=120)
+    assert out.stdout.split() == ["False", "False"], out.stderr
+
+
+def test_without_set_docs_leaves_another_matplotlib_alone():
+    """A matplotlib.artist without the two functions replaced (another version) is left as it
+    is, and the command line goes on with plain matplotlib."""
+    import types
+
+    from dieselz._artist_docs import without_set_docs
+    assert without_set_docs(types.SimpleNamespace()) is False
+    old = types.SimpleNamespace(Artist=type("Artist", (), {}), kwdoc=lambda a: "doc")
+    assert without_set_docs(old) is False and old.kwdoc(None) == "doc"
