@@ -297,3 +297,48 @@ def test_without_set_docs_leaves_another_matplotlib_alone():
     assert without_set_docs(types.SimpleNamespace()) is False
     old = types.SimpleNamespace(Artist=type("Artist", (), {}), kwdoc=lambda a: "doc")
     assert without_set_docs(old) is False and old.kwdoc(None) == "doc"
+
+
+def test_style_is_matplotlibs_default_style_and_rc_whatever_the_users_matplotlibrc(tmp_path):
+    """plots._common.style() (written without importing matplotlib.style) sets what
+    matplotlib.style.context("default") and rc_context(RC) set, under a user's matplotlibrc
+    that changes style and non-style settings alike; its list of the non-style settings is
+    matplotlib's own; every setting is restored after it; and the figures' bytes do not
+    depend on the matplotlibrc."""
+    rc = tmp_path / "matplotlibrc"
+    rc.write_text("lines.linewidth: 7\nfont.size: 23\naxes.facecolor: red\naxes.grid: False\n"
+                  "figure.max_open_warning: 3\ntimezone: Asia/Tokyo\nsavefig.dpi: 33\n")
+    code = f"""
+import json, sys
+import matplotlib, matplotlib.style
+from dieselz.plots import _common
+assert matplotlib.rcParams["lines.linewidth"] == 7 and matplotlib.rcParams["timezone"] == "Asia/Tokyo"
+before = dict(matplotlib.rcParams)
+with matplotlib.style.context("default"), matplotlib.rc_context(_common.RC):
+    theirs = dict(matplotlib.rcParams)
+assert dict(matplotlib.rcParams) == before
+with _common.style():
+    ours = dict(matplotlib.rcParams)
+assert dict(matplotlib.rcParams) == before
+print(json.dumps({{"same": ours == theirs,
+                  "differ": sorted(k for k in ours if ours[k] != theirs.get(k)),
+                  "blacklist": sorted(_common.NOT_STYLE) == sorted(matplotlib.style._STYLE_BLACKLIST),
+                  "tz": ours["timezone"], "lw": ours["lines.linewidth"], "dpi": ours["savefig.dpi"]}}))
+from dieselz.pipeline import design
+from dieselz.plots import write_design_plots
+from dieselz.spec import load_spec
+import hashlib
+paths = write_design_plots(design(load_spec({str(SPEC)!r}).with_overrides(period_s=0.1)), sys.argv[1], parallel=False)
+print(json.dumps([hashlib.sha256(p.read_bytes()).hexdigest() for p in paths]))
+"""
+    env = {k: v for k, v in os.environ.items() if k != "MPLBACKEND"}
+    env["MATPLOTLIBRC"] = str(rc)
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "o")], capture_output=True, text=True,
+                         env=env, timeout=300)
+    assert out.returncode == 0, out.stderr
+    seen, sha = (json.loads(line) for line in out.stdout.strip().splitlines()[-2:])
+    assert seen == {"same": True, "differ": [], "blacklist": True, "tz": "Asia/Tokyo", "lw": 1.5, "dpi": 110}
+    plain = design(load_spec(SPEC).with_overrides(period_s=0.1))
+    from dieselz.plots import write_design_plots
+    mine = write_design_plots(plain, tmp_path / "here", parallel=False)
+    assert sha == [hashlib.sha256(p.read_bytes()).hexdigest() for p in mine]
