@@ -45,6 +45,15 @@ class _Group(click.Group):
                 warnings.filterwarnings("ignore", category=RuntimeWarning, module=r"dieselz(\.|$)")
             return self._invoke_mapping_errors(ctx)
 
+    def make_context(self, info_name, args, parent=None, **extra):
+        # Ctrl-C while click parses the command line (the subcommand's own options are parsed
+        # in invoke, below): click's main would print "Aborted!" and exit 1
+        try:
+            return super().make_context(info_name, args, parent=parent, **extra)
+        except KeyboardInterrupt:
+            _err("dieselz: interrupted")
+            sys.exit(130)
+
     def _invoke_mapping_errors(self, ctx):
         try:
             return super().invoke(ctx)

@@ -198,3 +198,21 @@ def test_no_file_points_outside_the_repository():
 def test_python_dash_m_runs_the_cli():
     out = subprocess.run([sys.executable, "-m", "dieselz", "--help"], capture_output=True, text=True, env=os.environ)
     assert out.returncode == 0 and "Usage: dieselz" in out.stdout
+
+
+def test_ctrl_c_while_the_command_line_is_parsed_exits_130(monkeypatch):
+    """Ctrl-C while click parses the group's options (click's main would say "Aborted!" and
+    exit 1) or a subcommand's: 130 and "interrupted", as in a command."""
+    import click
+
+    from dieselz import cli
+
+    def interrupted(self, ctx, args):
+        raise KeyboardInterrupt
+    with monkeypatch.context() as m:
+        m.setattr(cli._Group, "parse_args", interrupted)
+        res = run("design", SPEC, "--no-plots")
+        assert (res.exit_code, res.stderr.strip()) == (130, "dieselz: interrupted")
+    monkeypatch.setattr(click.Command, "parse_args", interrupted)
+    res = run("design", SPEC, "--no-plots")
+    assert (res.exit_code, res.stderr.strip()) == (130, "dieselz: interrupted")
