@@ -5,8 +5,8 @@ When a class derived from matplotlib's ``Artist`` is created, ``Artist.__init_su
 gives it a ``set()`` method whose signature and docstring list every property of the class
 (``Artist._update_set_signature_and_docstring``: an ``ArtistInspector`` reads each setter's
 docstring, ``kwdoc`` formats them), and ``_docstring.interpd`` writes the same lists into
-docstrings such as ``Axes.plot``'s (``%(Line2D:kwdoc)s``). matplotlib defines some 200 such
-classes on import, so importing the modules a figure needs took 0.31-0.47 s with the lists
+docstrings such as ``Axes.plot``'s (``%(Line2D:kwdoc)s``). The modules a figure needs define
+some 100 such classes (104 calls of that step), so importing the modules a figure needs took 0.31-0.47 s with the lists
 and 0.17-0.28 s without (5 runs each, interleaved, numpy already imported); in ``dieselz
 design`` with its four PNGs the fork that starts the drawing came 0.08-0.2 s earlier.
 
@@ -16,13 +16,14 @@ straight after ``matplotlib.artist`` has run (before the first class derived fro
 outside that module, ``matplotlib.colorizer``'s, is created), the signature-and-docstring
 step keeps only its flag (each class still gets its own ``set``, calling ``Artist.set``,
 exactly as before) and ``kwdoc`` returns an empty text. What is drawn does not change: the
-PNGs are the same bytes (tests/test_plots.py). Process-wide, and ``help()`` in the process
-would show the shorter docstrings, so the library itself never does it.
+PNGs are the same bytes, and every Artist class has the ``set`` it has with plain matplotlib
+(tests/test_plots.py: should a later matplotlib do more in that step, those tests fail).
+Process-wide, and ``help()`` in the process would show the shorter docstrings, so the library
+itself never does it.
 """
 
 from __future__ import annotations
 
-import importlib.machinery
 import sys
 
 
@@ -56,12 +57,15 @@ class _ArtistFinder:
     def find_spec(cls, name, path=None, target=None):
         if name != "matplotlib.artist":
             return None
+        import importlib.machinery        # here: `dieselz --help` does not import it
         if cls in sys.meta_path:
             sys.meta_path.remove(cls)
         spec = importlib.machinery.PathFinder.find_spec(name, path, target)
         loader = getattr(spec, "loader", None)
-        if loader is None or not hasattr(loader, "exec_module"):
-            return spec                          # found some other way: left as it is
+        # a loader of this one module only (a zip archive's serves them all): any other is
+        # left as it is, and matplotlib is imported plain
+        if type(loader) not in (importlib.machinery.SourceFileLoader, importlib.machinery.SourcelessFileLoader):
+            return spec
         run = loader.exec_module
 
         def exec_module(module):

@@ -52,7 +52,7 @@ class _Group(click.Group):
             return super().make_context(info_name, args, parent=parent, **extra)
         except KeyboardInterrupt:
             _err("dieselz: interrupted")
-            sys.exit(130)
+            raise click.exceptions.Exit(130) from None     # as ctx.exit(130) in a command
 
     def _invoke_mapping_errors(self, ctx):
         try:

@@ -203,7 +203,6 @@ def test_python_dash_m_runs_the_cli():
 def test_ctrl_c_while_the_command_line_is_parsed_exits_130(monkeypatch):
     """Ctrl-C while click parses the group's options (click's main would say "Aborted!" and
     exit 1) or a subcommand's: 130 and "interrupted", as in a command."""
-    import click
 
     from dieselz import cli
 
@@ -213,6 +212,11 @@ def test_ctrl_c_while_the_command_line_is_parsed_exits_130(monkeypatch):
         m.setattr(cli._Group, "parse_args", interrupted)
         res = run("design", SPEC, "--no-plots")
         assert (res.exit_code, res.stderr.strip()) == (130, "dieselz: interrupted")
-    monkeypatch.setattr(click.Command, "parse_args", interrupted)
+    monkeypatch.setattr(cli.main.commands["design"], "parse_args", interrupted.__get__(cli.main.commands["design"]))
     res = run("design", SPEC, "--no-plots")
     assert (res.exit_code, res.stderr.strip()) == (130, "dieselz: interrupted")
+    # and the same code where main is called without click's standalone mode
+    with monkeypatch.context() as m:
+        m.setattr(cli._Group, "parse_args", interrupted)
+        assert cli.main(["design", str(SPEC)], standalone_mode=False) == 130
+    assert cli.main(["design", str(SPEC), "--no-plots"], standalone_mode=False) == 130
