@@ -6,9 +6,10 @@ gives it a ``set()`` method whose signature and docstring list every property of
 (``Artist._update_set_signature_and_docstring``: an ``ArtistInspector`` reads each setter's
 docstring, ``kwdoc`` formats them), and ``_docstring.interpd`` writes the same lists into
 docstrings such as ``Axes.plot``'s (``%(Line2D:kwdoc)s``). The modules a figure needs define
-some 100 such classes (104 calls of that step), so importing the modules a figure needs took 0.31-0.47 s with the lists
-and 0.17-0.28 s without (5 runs each, interleaved, numpy already imported); in ``dieselz
-design`` with its four PNGs the fork that starts the drawing came 0.08-0.2 s earlier.
+some 100 such classes (104 calls of that step): importing them took 0.31-0.47 s with the
+lists and 0.17-0.28 s without (5 runs each, interleaved, numpy already imported); in
+``dieselz design`` with its four PNGs the fork that starts the drawing came 0.08-0.2 s
+earlier, 1.0 of the 2.35 billion instructions before it (callgrind).
 
 A process that draws figures and reads no docstring needs none of it. So the console script
 (``dieselz.cli.run``) calls ``skip_artist_docs`` first: when matplotlib is imported,
