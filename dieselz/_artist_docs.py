@@ -8,8 +8,9 @@ docstring, ``kwdoc`` formats them), and ``_docstring.interpd`` writes the same l
 docstrings such as ``Axes.plot``'s (``%(Line2D:kwdoc)s``). The modules a figure needs define
 some 100 such classes (104 calls of that step): importing them took 0.31-0.47 s with the
 lists and 0.17-0.28 s without (5 runs each, interleaved, numpy already imported); in
-``dieselz design`` with its four PNGs the fork that starts the drawing came 0.08-0.2 s
-earlier, 1.0 of the 2.35 billion instructions before it (callgrind).
+``dieselz design`` with its four PNGs the fork that starts the drawing came at 0.31 s
+instead of 0.45 s (medians of 6 interleaved runs), and with plots._common.style() no longer
+importing matplotlib.style, 1.35 instead of 2.35 billion instructions before it (callgrind).
 
 A process that draws figures and reads no docstring needs none of it. So the console script
 (``dieselz.cli.run``) calls ``skip_artist_docs`` first: when matplotlib is imported,

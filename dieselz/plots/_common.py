@@ -29,8 +29,8 @@ RC = {
 
 # The rcParams that are not style, which matplotlib.style.context("default") leaves as they
 # are: matplotlib.style's _STYLE_BLACKLIST (3.11), written out because importing
-# matplotlib.style reads its 31 style sheets from disk (13 ms of `dieselz design`'s 0.9 s,
-# before the drawing starts). tests/test_plots.py checks it against matplotlib's own, and
+# matplotlib.style reads its 31 style sheets from disk (13 ms of `dieselz design`, before
+# the drawing starts: -X importtime). tests/test_plots.py checks it against matplotlib's own, and
 # style() against matplotlib.style.context("default") under a user's matplotlibrc.
 NOT_STYLE = frozenset({
     "backend", "backend_fallback", "date.epoch", "docstring.hardcopy", "figure.max_open_warning",
