@@ -82,7 +82,15 @@ def _w_plane(coeffs_desc):
         plus = np.array([comb(k, i) for i in range(k + 1)], float)
         minus = np.array([comb(m - k, i) * (-1) ** i for i in range(m - k + 1)], float)
         basis[k] = np.convolve(plus, minus)
-    return coeffs_desc[..., ::-1] @ basis
+    # sum_k c_k basis[k], k in order, elementwise over the batch. Not ``c @ basis``: BLAS
+    # multiplies one row (gemv) and a stack of rows (gemm kernels) in other orders of
+    # summation, so a point's margins depended on its batch in the last bits (on an AMD EPYC
+    # without AVX-512: a sweep's CSV in 16-point chunks was not the bytes of 4,096-point ones).
+    asc = coeffs_desc[..., ::-1]
+    out = asc[..., :1] * basis[0]
+    for k in range(1, m + 1):
+        out = out + asc[..., k:k + 1] * basis[k]
+    return out
 
 
 def _split_jw(gamma):

@@ -156,17 +156,24 @@ def _same_to_rounding(got, want):
 # below OVERSHOOT_RTOL). Strings, flags, counts and None: exact.
 ARITHMETIC_RTOL = 1e-13
 OVERSHOOT_RTOL = 2e-13
+# The steady-state error is 1 - y_ss, the final value's difference from the unit set point:
+# its rounding is that of y_ss, relative to 1, not to itself. The 5RTA58's is 0.0 in
+# tests/data and 1.1e-16 (half an ulp of 1) on an AMD EPYC without AVX-512, where OpenBLAS
+# runs its Haswell kernels.
+DIFFERENCE_FROM_ONE = {("step", "steady_state_error")}
 
 
-def _same_arithmetic(got, want, rtol):
+def _same_arithmetic(got, want, rtol, scale=None):
+    """``got`` equals ``want`` to ``rtol`` relative to ``want`` (or, given ``scale``, to
+    ``scale``), floats in dicts and lists alike; anything else exactly."""
     if isinstance(want, dict):
         return isinstance(got, dict) and got.keys() == want.keys() and \
-            all(_same_arithmetic(got[k], want[k], rtol) for k in want)
+            all(_same_arithmetic(got[k], want[k], rtol, scale) for k in want)
     if isinstance(want, list):
         return isinstance(got, list) and len(got) == len(want) and \
-            all(_same_arithmetic(g, w, rtol) for g, w in zip(got, want))
+            all(_same_arithmetic(g, w, rtol, scale) for g, w in zip(got, want))
     if isinstance(want, float) and isinstance(got, float):
-        return got == want or abs(got - want) <= rtol * abs(want)
+        return got == want or abs(got - want) <= rtol * (abs(want) if scale is None else scale)
     return got == want
 
 
@@ -192,7 +199,8 @@ def test_paper_keys_of_every_report_are_unchanged(tmp_path):
                     assert _same_to_rounding(rep[section][key], want), f"{name}: {section}.{key}"
                 else:
                     rtol = OVERSHOOT_RTOL if (section, key) == ("step", "overshoot_pct") else ARITHMETIC_RTOL
-                    assert _same_arithmetic(rep[section][key], want, rtol), \
+                    scale = 1.0 if (section, key) in DIFFERENCE_FROM_ONE else None
+                    assert _same_arithmetic(rep[section][key], want, rtol, scale), \
                         f"{name}: {section}.{key}: {rep[section][key]!r} != {want!r}"
 
 

@@ -276,14 +276,17 @@ def test_a_tangent_crossover_is_found_as_lapack_finds_it():
 
 
 def test_each_point_equals_itself_designed_alone_on_delayed_loops():
-    """A row's gain and poles do not depend on the batch it is in, to the last bit: the gain
-    search along the contour, and the roots (z = 0 stripped per row: at T >~ 700 s the plant
-    poles are 0 exactly in some rows only), from 1 ms to 1000 s. The margins agree to 1e-13:
-    numpy's complex arithmetic rounds a short array's elements differently from a long one's
-    (its vector loops) in the last bit, as it did before the closed forms (measured on the same
-    batches at commit a0c051f: 11 margins differing in the last bits)."""
+    """A row's design does not depend on the batch it is in, to the last bit: the gain search
+    along the contour, the roots (z = 0 stripped per row: at T >~ 700 s the plant poles are 0
+    exactly in some rows only), the margins and the step's metrics, from 1 ms to 1000 s, on
+    the paper's loop and three delayed ones. (The margins differed in the last bits while the
+    w-plane transform was a matmul, whose BLAS kernel for one row sums in another order than
+    for several, and the final value while the step's final state was a transposed view,
+    which einsum reduces by another loop than a row alone: seen on an AMD EPYC without
+    AVX-512, where the README's sweeps in 16-point chunks were not the bytes of one process.)"""
     periods = np.geomspace(1e-3, 1e3, 40)
-    for kw in (dict(speed_measurement="mean", computation_delay=2), dict(injection_delay_deg=20.0)):
+    for kw in ({}, dict(speed_measurement="mean", computation_delay=1),
+               dict(speed_measurement="mean", computation_delay=2), dict(injection_delay_deg=20.0)):
         batch = design_points(**PAPER, **kw, period_s=periods)
         for i, T in enumerate(periods):
             one = design_points(**PAPER, **kw, period_s=T)
@@ -292,9 +295,12 @@ def test_each_point_equals_itself_designed_alone_on_delayed_loops():
             poles, alone = batch.loop.poles[i], one.loop.poles[0]
             assert_array_equal(poles[np.isfinite(poles)], alone[np.isfinite(alone)], err_msg=where)
             assert_array_equal(batch.status[i], one.status[0], err_msg=where)
-            for name in ("gain_margin_db", "phase_margin_deg", "sensitivity_peak"):
-                assert_allclose(getattr(batch.margins, name)[i], getattr(one.margins, name)[0], rtol=1e-13,
-                                err_msg=f"{where} {name}")
+            for name in ("gain_margin_db", "gain_margin_w", "phase_margin_deg", "phase_margin_w",
+                         "sensitivity_peak", "sensitivity_peak_w"):
+                assert_array_equal(getattr(batch.margins, name)[i], getattr(one.margins, name)[0],
+                                   err_msg=f"{where} {name}")
+            for name in ("final_value", "overshoot_pct", "peak_time_s", "rise_time_s", "settling_time_s", "samples"):
+                assert_array_equal(getattr(batch.step, name)[i], getattr(one.step, name)[0], err_msg=f"{where} {name}")
 
 
 def test_the_contour_grid_in_blocks_gives_the_same_design(monkeypatch):
@@ -658,10 +664,16 @@ def test_the_cancelled_loop_is_the_open_loop_with_its_pair_divided_out(loop):
                     fr.open_loop_at_w(num_c[ok], den_c[ok], w[None, :]), rtol=1e-6)
     m_full = fr.margins(num[ok], den[ok], d.period_s[ok])
     m = d.margins
-    assert_allclose(m.gain_margin_db[ok], m_full.gain_margin_db, rtol=0, atol=1e-9)
+    # To the full form's own rounding: its |L| off by up to 6e-10 (above), 5.2e-9 dB, and
+    # its crossovers by as much relative to a slope of about -1 in |L|, tenfold. Measured on an
+    # AMD EPYC without AVX-512 at T = 1 ms on the mean + two-firing loop: 1.15e-9 dB and
+    # 2.4e-9 of the gain crossover (1e-9 and 2e-9 on the machine these tolerances were first
+    # set on), where the reported margins are 1.1e-12 dB and 1e-12 in |L| from the extended-
+    # precision ones (checked below, against the factored loop).
+    assert_allclose(m.gain_margin_db[ok], m_full.gain_margin_db, rtol=0, atol=5.2e-9)
     assert_allclose(m.phase_margin_deg[ok], m_full.phase_margin_deg, rtol=0, atol=1e-7)
-    assert_allclose(m.phase_margin_w[ok], m_full.phase_margin_w, rtol=2e-9)
-    assert_allclose(m.gain_margin_w[ok], m_full.gain_margin_w, rtol=1e-9)
+    assert_allclose(m.phase_margin_w[ok], m_full.phase_margin_w, rtol=6e-9)
+    assert_allclose(m.gain_margin_w[ok], m_full.gain_margin_w, rtol=6e-9)
     assert_allclose(m.sensitivity_peak[ok], m_full.sensitivity_peak, rtol=1e-9)
     if np.finfo(np.longdouble).eps > 1e-18:
         pytest.skip("no extended precision on this platform")
@@ -682,6 +694,8 @@ def test_the_cancelled_loop_is_the_open_loop_with_its_pair_divided_out(loop):
         if np.isfinite(m.gain_margin_w[i]):
             at = designed(i, m.gain_margin_w[i])
             assert abs(at.imag / at.real) <= 1e-12, (loop, periods[i], at)
+            true_gm = float(-20.0 * np.log10(abs(at)))
+            assert abs(m.gain_margin_db[i] - true_gm) <= 1e-11, (loop, periods[i], m.gain_margin_db[i], true_gm)
 
 
 def test_the_papers_design_on_a_loop_is_measured_as_a_design_is():
@@ -972,21 +986,29 @@ def _lapack_vandermonde(nodes, f):
 
 
 @pytest.mark.parametrize("loop", list(LOOPS))
-def test_the_step_horizon_by_bjorck_pereyra_is_lapacks_from_1e_6_to_1e3_s(loop, monkeypatch):
+def test_the_step_horizon_by_bjorck_pereyra_is_lapacks_or_near_the_exact_one(loop, monkeypatch):
     """Through the pipeline at periods from 1e-6 to 1e3 s: the step horizon from Bjorck and
     Pereyra's algorithm against the one from LAPACK's solve of the matrix of powers (the path
-    before). The number of samples it asks for is the same from ROUNDING_REGIME_S up, or one
-    apart on a few points, where the largest term of the bound is a mode whose residue is at
-    rounding level (the cancelled pair's). Below it the poles crowd z = 1, the system's
-    condition number is 1e7-1e11, and a small residue of a pole near 1 is known to a few
-    digits by either solve (Bjorck and Pereyra's nearer the 80-bit solution on most rows,
-    measured), so that their horizons differ by up to 3 % there. The step metrics, which the
-    horizon is for (it says how long to simulate, to 1e-10 of the final value), are the same
-    bits from 1e-4 s up (below, each path simulates 0.1-4 million samples a point)."""
+    before) and the one from the 80-bit solution (Lagrange's form). The number of samples it
+    asks for is that of the 80-bit solution, or one apart, where that system's condition
+    number is below 1e6 (from about 1 ms up), and LAPACK's, or one apart on a few points,
+    below 1e5 (the largest term of the bound can be a mode whose residue is at rounding
+    level: the cancelled pair's). Where the condition number is higher (the poles crowd
+    z = 1: 1e6-1e11 below 1 ms, 7e6 on the mean + two-firing loop at 1 ms) a small residue of
+    a pole near 1 is known to a few digits by either solve: there the horizon is held within
+    5 % of the 80-bit one (4.7 % at worst, measured, where LAPACK's is 4.65 % off), and
+    LAPACK's is not compared, its error being its kernels' (OpenBLAS's Haswell kernels on an
+    AMD EPYC without AVX-512: 9.6 % off the 80-bit horizon on the mean + one-firing loop at
+    T = 10 us, where Bjorck and Pereyra's is 1.7 % off; 2 samples from Bjorck and Pereyra's
+    at a condition number of 7e5). A horizon is how long to simulate for the bound to fall
+    below 1e-10 of the final value, far inside the 2 % band; the step metrics it is for are
+    the same bits by either path from 1e-4 s up (below, each path simulates 0.1-4 million
+    samples a point)."""
     from dieselz import closedloop
     d = _designed(loop)
     lp = d.loop
-    fast, plain = np.full(len(PERIODS), np.nan), np.full(len(PERIODS), np.nan)
+    fast, plain, exact = (np.full(len(PERIODS), np.nan) for _ in range(3))
+    cond = np.full(len(PERIODS), np.inf)
     # each order's rows apart (the batch's loops are NaN-padded to the largest), as the pipeline
     sizes = np.count_nonzero(np.isfinite(lp.c_s), axis=-1)
     for size in np.unique(sizes):
@@ -998,17 +1020,27 @@ def test_the_step_horizon_by_bjorck_pereyra_is_lapacks_from_1e_6_to_1e3_s(loop, 
         e0 = -np.linalg.solve(np.eye(size) - a, b[..., None])[..., 0]
         poles = lp.poles[rows, :size]
         fast[rows] = closedloop._horizon(poles, a, e0, c, ok)
+        lam, distinct, _nodes = closedloop.modal_system(poles, ok)
+        cond[rows[distinct]] = np.linalg.cond(_vandermonde(lam[distinct]))
         with monkeypatch.context() as m:
             m.setattr(closedloop, "vandermonde_solve", _lapack_vandermonde)
             plain[rows] = closedloop._horizon(poles, a, e0, c, ok)
+            m.setattr(closedloop, "vandermonde_solve", lambda x, f: _lagrange_solution(x, f).astype(complex))
+            exact[rows] = closedloop._horizon(poles, a, e0, c, ok)
     assert_array_equal(np.isfinite(fast), np.isfinite(plain))
+    assert_array_equal(np.isfinite(fast), np.isfinite(exact))
     assert np.count_nonzero(np.isfinite(fast)) >= 10
-    n_fast, n_plain = (np.nan_to_num(k, nan=0.0).astype(np.int64) for k in (fast, plain))
-    regular = PERIODS >= ROUNDING_REGIME_S
-    apart = np.abs(n_fast - n_plain)[regular]
+    n_fast, n_plain, n_exact = (np.nan_to_num(k, nan=0.0).astype(np.int64) for k in (fast, plain, exact))
+    # rows without distinct poles (the defective route, every placed row of the generating
+    # set) take no Vandermonde system: cond inf, counted with the well-conditioned ones
+    ill = np.isfinite(cond) & (cond >= 1e6)
+    well = ~(np.isfinite(cond) & (cond >= 1e5))
+    assert np.count_nonzero(well) >= 10
+    assert np.all(np.abs(n_fast - n_exact)[~ill] <= 1)
+    apart = np.abs(n_fast - n_plain)[well]
     assert np.all(apart <= 1)
-    assert np.count_nonzero(apart) <= max(1, np.count_nonzero(regular) // 20)
-    assert np.all(np.abs(n_fast - n_plain) <= 0.03 * np.maximum(n_plain, 1))
+    assert np.count_nonzero(apart) <= max(1, np.count_nonzero(well) // 20)
+    assert np.all((np.abs(n_fast - n_exact) <= 0.05 * np.maximum(n_exact, 1))[ill])
     quick = PERIODS >= 1e-4
     kw = dict(LOOPS[loop])
     engine = kw.pop("engine")
