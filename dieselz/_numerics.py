@@ -690,6 +690,67 @@ def vandermonde_solve(nodes, f):
     return np.moveaxis(g, 0, -1)
 
 
+# Largest order solve_small eliminates itself. Its n^3/3 elementwise operations on the
+# batch against LAPACK's batched LU (one call a matrix): 1.3 against 3.6 ms at n = 3 and 3.0
+# against 6.1 ms at n = 5 for 8,192 systems, but 9.1 against 6.1 ms at n = 7 (measured).
+SMALL_SOLVE_ORDER = 5
+
+
+def solve_small(M, rhs):
+    """x of the batched real systems M x = rhs, M (..., n, n), rhs (..., n): what
+    ``np.linalg.solve(M, rhs[..., None])[..., 0]`` gives, to rounding.
+
+    Up to SMALL_SOLVE_ORDER (and with CLOSED_FORMS) by Gaussian elimination with partial
+    pivoting, LAPACK's getrf pivot rule (the first row of largest |a_ik|), elementwise over
+    the batch, which lies on the contiguous axis: every operation out of place and correctly
+    rounded, so a row's x does not depend on its batch. Larger systems go to LAPACK. An exactly
+    zero pivot raises LinAlgError("Singular matrix"), as LAPACK's solve does."""
+    M = np.asarray(M, dtype=float)
+    rhs = np.asarray(rhs, dtype=float)
+    n = M.shape[-1]
+    shape = np.broadcast_shapes(M.shape[:-2], rhs.shape[:-1])
+    if not CLOSED_FORMS or n > SMALL_SOLVE_ORDER or n == 0:
+        return np.linalg.solve(np.broadcast_to(M, shape + (n, n)),
+                               np.broadcast_to(rhs, shape + (n,))[..., None])[..., 0]
+    # a[i, j] and b[i]: the batch flattened on the last axis
+    a = np.array(np.moveaxis(np.broadcast_to(M, shape + (n, n)).reshape(-1, n, n), 0, -1), order="C")
+    b = np.array(np.broadcast_to(rhs, shape + (n,)).reshape(-1, n).T, order="C")
+    for k in range(n):
+        best = np.abs(a[k, k])
+        pivot = None
+        for i in range(k + 1, n):                 # ties keep the earlier row, as idamax does
+            size = np.abs(a[i, k])
+            larger = size > best
+            if larger.any():
+                best = np.where(larger, size, best)
+                pivot = np.where(larger, i, k if pivot is None else pivot)
+        if pivot is not None:                     # rows k and pivot exchanged, where pivot != k
+            for i in range(k + 1, n):
+                swap = pivot == i
+                if swap.any():
+                    row_k, row_i = a[k, k:].copy(), a[i, k:]
+                    a[k, k:] = np.where(swap, row_i, row_k)
+                    a[i, k:] = np.where(swap, row_k, row_i)
+                    b_k = b[k].copy()
+                    b[k] = np.where(swap, b[i], b_k)
+                    b[i] = np.where(swap, b_k, b[i])
+        if np.any(a[k, k] == 0.0):
+            raise np.linalg.LinAlgError("Singular matrix")
+        if k + 1 < n:
+            factor = a[k + 1:, k] / a[k, k]                             # the multipliers l_ik
+            a[k + 1:, k + 1:] = a[k + 1:, k + 1:] - factor[:, None] * a[k, k + 1:]
+            b[k + 1:] = b[k + 1:] - factor * b[k]
+    x = np.empty_like(b)
+    for i in range(n - 1, -1, -1):                # back substitution, j ascending
+        acc = b[i]
+        for j in range(i + 1, n):
+            acc = acc - a[i, j] * x[j]
+        x[i] = acc / a[i, i]
+    # C-ordered, as LAPACK's: a reduction over a transposed view (einsum's) takes another loop,
+    # and so another order of summation, than over a batch of one
+    return np.ascontiguousarray(x.T).reshape(shape + (n,))
+
+
 def polyval(coeffs, z):
     """Batched Horner: ``coeffs`` (..., m+1) descending, ``z`` (..., k) -> (..., k)."""
     return horner(np.asarray(coeffs)[..., None, :], z)

@@ -8,7 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._numerics import last_all, last_any, last_argmax, last_max, poly_roots_small, polymul, select, vandermonde_solve
+from ._numerics import (last_all, last_any, last_argmax, last_max, poly_roots_small, polymul, select, solve_small,
+                        vandermonde_solve)
 from .design import Controller, damping_of
 from .sampling import SampledPlant
 
@@ -328,7 +329,7 @@ def step_metrics(loop: ClosedLoop, period_s, band: float = 0.02, modal=None) -> 
     a_ok = select(ok[..., None, None], a_s, 0.0)
     b_ok = select(ok[..., None], b_s, 0.0)
     c_ok = select(ok[..., None], c_s, 0.0)
-    q_ss = np.linalg.solve(eye - a_ok, b_ok[..., None])[..., 0]
+    q_ss = solve_small(eye - a_ok, b_ok)
     y_ss = np.einsum("...i,...i->...", c_ok, q_ss)
     err = -q_ss                                  # q(0) - q_ss with q(0) = 0
     horizon = _horizon(loop.poles, a_ok, err, c_ok, ok, modal=modal)

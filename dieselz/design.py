@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._numerics import expand_roots, horner_on_quadratic, last_all, last_any, last_max, polyval, select
+from ._numerics import expand_roots, horner_on_quadratic, last_all, last_any, last_max, polyval, select, solve_small
 from .sampling import SampledPlant
 
 __all__ = [
@@ -415,8 +415,7 @@ def _solve_equilibrated(M, rhs, solve=True):
         singular[doubt] = sv[..., -1] <= 1e-12 * sv[..., 0]
     if not solve:
         return None, singular
-    y = np.linalg.solve(select(singular[..., None, None], np.eye(size), M_eq),
-                        np.where(singular[..., None], 0.0, rhs)[..., None])[..., 0]
+    y = solve_small(select(singular[..., None, None], np.eye(size), M_eq), np.where(singular[..., None], 0.0, rhs))
     return np.where(singular[..., None], np.nan, y / col), singular
 
 

@@ -1050,3 +1050,116 @@ def test_the_step_horizon_by_bjorck_pereyra_is_lapacks_or_near_the_exact_one(loo
     before = design_points(**engine, **kw, period_s=PERIODS[quick])
     for name in ("overshoot_pct", "settling_time_s", "rise_time_s", "peak_time_s", "final_value"):
         assert_array_equal(getattr(d.step, name)[quick], getattr(before.step, name), err_msg=name)
+
+
+def _solve_in_80_bits(M, rhs):
+    """x of M x = rhs in 80-bit arithmetic (numpy's longdouble), row by row by Gaussian
+    elimination with complete pivoting: an independent construction (another pivot rule,
+    another precision)."""
+    out = np.empty(rhs.shape, dtype=np.longdouble)
+    for idx in np.ndindex(rhs.shape[:-1]):
+        a = M[idx].astype(np.longdouble)
+        b = rhs[idx].astype(np.longdouble)
+        n = b.size
+        cols = np.arange(n)
+        for k in range(n):
+            i, j = np.unravel_index(np.argmax(np.abs(a[k:, k:])), (n - k, n - k))
+            i, j = i + k, j + k
+            a[[k, i]], b[[k, i]] = a[[i, k]], b[[i, k]]
+            a[:, [k, j]] = a[:, [j, k]]
+            cols[[k, j]] = cols[[j, k]]
+            f = a[k + 1:, k] / a[k, k]
+            a[k + 1:, k:] -= f[:, None] * a[k, k:]
+            b[k + 1:] -= f * b[k]
+        y = np.zeros(n, dtype=np.longdouble)
+        for i in range(n - 1, -1, -1):
+            y[i] = (b[i] - a[i, i + 1:] @ y[i + 1:]) / a[i, i]
+        out[idx][cols] = y
+    return out
+
+
+_SYSTEM_KINDS = ("normal", "graded", "pivots", "ill")
+
+
+def _small_systems(n, kind, rows=3000):
+    """Batches of n x n systems: 'normal' (Gaussian entries), 'graded' (rows and columns
+    scaled over six decades, as the Sylvester matrix's a- and b-columns differ by the plant
+    gain), 'pivots' (a zero or tiny leading entry and exact ties, so that rows must be
+    exchanged, LAPACK's rule: the first of the largest), 'ill' (condition numbers to 1e10)."""
+    rng = np.random.default_rng([n, _SYSTEM_KINDS.index(kind), rows])
+    M = rng.standard_normal((rows, n, n))
+    if kind == "graded":
+        M *= 10.0 ** rng.uniform(-3, 3, (rows, n, 1)) * 10.0 ** rng.uniform(-3, 3, (rows, 1, n))
+    elif kind == "pivots" and n == 1:
+        M[::2] = np.round(M[::2]) + 0.5                  # no exchange to make: exact halves
+    elif kind == "pivots":
+        M[: rows // 3, 0, 0] = 0.0
+        M[rows // 3: 2 * rows // 3, :, 0] = np.array([1.0, -1.0] * n)[:n]           # ties in |a_i0|
+        M[2 * rows // 3:, 0, 0] = 1e-300
+        M[::7] = np.round(M[::7])                                                  # small integers: ties
+        M[::7] += np.eye(n) * 1e-3
+    elif kind == "ill":
+        u, _, vt = np.linalg.svd(rng.standard_normal((rows, n, n)))
+        s = 10.0 ** (-rng.uniform(0, 10, (rows, 1)) * np.linspace(0.0, 1.0, n)[None, :])
+        M = u @ (s[..., None] * vt)
+    rhs = rng.standard_normal((rows, n))
+    return M, rhs
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 5])
+@pytest.mark.parametrize("kind", _SYSTEM_KINDS)
+def test_solve_small_is_lapacks_solve(n, kind):
+    """``_numerics.solve_small`` (Gaussian elimination with partial pivoting elementwise over
+    the batch, which the Diophantine equation (17) and the step's final state take instead of
+    LAPACK's batched solve) against ``np.linalg.solve`` and an 80-bit solution with complete
+    pivoting: its error, relative to the solution's size, is within 1e-15 times the condition
+    number on every row (GEPP's forward error bound, eps n 2^n cond, has more room), as
+    accurate as LAPACK's over the batch (median and 99th percentile), and within 1e-9 of
+    LAPACK's solution wherever the condition number is below 1e5."""
+    M, rhs = _small_systems(n, kind)
+    ref = _solve_in_80_bits(M, rhs)
+    size = np.max(np.abs(ref), axis=-1).astype(float)
+    got = _numerics.solve_small(M, rhs)
+    lapack = np.linalg.solve(M, rhs[..., None])[..., 0]
+    err = np.max(np.abs(got - ref), axis=-1).astype(float) / size
+    err_lapack = np.max(np.abs(lapack - ref), axis=-1).astype(float) / size
+    cond = np.linalg.cond(M)
+    assert np.all(err <= 1e-15 * cond + 1e-15), np.max(err / cond)
+    # over the batch: the two eliminate in another order (OpenBLAS's LU is left-looking), so
+    # their worst rows differ; the median and the 99th percentile of the error are compared
+    assert np.median(err) <= 1.5 * np.median(err_lapack) + 1e-16
+    assert np.quantile(err, 0.99) <= 2.0 * np.quantile(err_lapack, 0.99) + 1e-16
+    well = cond < 1e5
+    assert np.count_nonzero(well) >= 100
+    assert_allclose(got[well], lapack[well], rtol=0, atol=1e-9 * np.max(size))
+    assert np.all(np.max(np.abs(got - lapack), axis=-1)[well] <= 1e-9 * size[well])
+
+
+def test_solve_small_batch_shapes_larger_orders_and_singular_matrices(monkeypatch):
+    """Leading axes of any shape, broadcast between M and rhs; each row the same bits alone as
+    in a batch of 20,000 (160 KiB an element's plane); above SMALL_SOLVE_ORDER, and with
+    CLOSED_FORMS off, LAPACK's solve itself; an exactly singular matrix anywhere in the batch
+    raises LinAlgError, as LAPACK's batched solve does."""
+    M = RNG.standard_normal((4, 5, 3, 3))
+    rhs = RNG.standard_normal((5, 3))
+    got = _numerics.solve_small(M, rhs)
+    assert got.shape == (4, 5, 3) and got.dtype == float
+    assert_allclose(got, np.linalg.solve(M, np.broadcast_to(rhs, (4, 5, 3))[..., None])[..., 0], rtol=1e-10, atol=1e-12)
+    assert_allclose(_numerics.solve_small(M[0, 0], rhs[0]), np.linalg.solve(M[0, 0], rhs[0]), rtol=1e-12)
+    big, big_rhs = _small_systems(3, "pivots", 20_000)
+    whole = _numerics.solve_small(big, big_rhs)
+    for i in RNG.choice(len(big), 200, replace=False):
+        assert_array_equal(_numerics.solve_small(big[i:i + 1], big_rhs[i:i + 1]), whole[i:i + 1])
+    order = _numerics.SMALL_SOLVE_ORDER + 1
+    M7, r7 = _small_systems(order, "normal", 50)
+    assert_array_equal(_numerics.solve_small(M7, r7), np.linalg.solve(M7, r7[..., None])[..., 0])
+    M3, r3 = _small_systems(3, "normal", 50)
+    monkeypatch.setattr(_numerics, "CLOSED_FORMS", False)
+    assert_array_equal(_numerics.solve_small(M3, r3), np.linalg.solve(M3, r3[..., None])[..., 0])
+    monkeypatch.undo()
+    singular = M3.copy()
+    singular[17] = [[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 1.0, 1.0]]
+    with pytest.raises(np.linalg.LinAlgError, match="Singular matrix"):
+        _numerics.solve_small(singular, r3)
+    with pytest.raises(np.linalg.LinAlgError, match="Singular matrix"):
+        np.linalg.solve(singular, r3[..., None])
