@@ -157,9 +157,9 @@ def _same_to_rounding(got, want):
 ARITHMETIC_RTOL = 1e-13
 OVERSHOOT_RTOL = 2e-13
 # The steady-state error is 1 - y_ss, the final value's difference from the unit set point:
-# its rounding is that of y_ss, relative to 1, not to itself. The 5RTA58's is 0.0 in
-# tests/data and 1.1e-16 (half an ulp of 1) on an AMD EPYC without AVX-512, where OpenBLAS
-# runs its Haswell kernels.
+# its rounding is that of y_ss, relative to 1, not to itself. The 5RTA58's and the W6L32's
+# are 0.0 in tests/data, and 1.1e-16 and -2.2e-16 (an ulp of 1 or half of one) on an AMD
+# EPYC without AVX-512 (with LAPACK's steady state, and with _numerics.solve_small's).
 DIFFERENCE_FROM_ONE = {("step", "steady_state_error")}
 
 

@@ -664,16 +664,17 @@ def test_the_cancelled_loop_is_the_open_loop_with_its_pair_divided_out(loop):
                     fr.open_loop_at_w(num_c[ok], den_c[ok], w[None, :]), rtol=1e-6)
     m_full = fr.margins(num[ok], den[ok], d.period_s[ok])
     m = d.margins
-    # To the full form's own rounding: its |L| off by up to 6e-10 (above), 5.2e-9 dB, and
-    # its crossovers by as much relative to a slope of about -1 in |L|, tenfold. Measured on an
-    # AMD EPYC without AVX-512 at T = 1 ms on the mean + two-firing loop: 1.15e-9 dB and
-    # 2.4e-9 of the gain crossover (1e-9 and 2e-9 on the machine these tolerances were first
-    # set on), where the reported margins are 1.1e-12 dB and 1e-12 in |L| from the extended-
-    # precision ones (checked below, against the factored loop).
+    # To the full form's own rounding. Its |L| misses 1 at its own gain crossover by up to
+    # 2.7e-9 at T = 1 ms (the mean + two-firing loop, against the 80-bit loop; 6e-10 at
+    # 1.3 ms), which allows its margins some 2.3e-8 dB. Measured on an AMD EPYC without
+    # AVX-512: 1.15e-9 dB and 2.4e-9 of the gain crossover's w at T = 1 ms on that loop (1e-9
+    # and 2e-9 on the machine these tolerances were first set on; the phase crossover's w,
+    # 5.6e-11 on both), where the reported margins are 1.1e-12 dB and 1e-12 in |L| from the
+    # extended-precision ones (checked below, against the factored loop).
     assert_allclose(m.gain_margin_db[ok], m_full.gain_margin_db, rtol=0, atol=5.2e-9)
     assert_allclose(m.phase_margin_deg[ok], m_full.phase_margin_deg, rtol=0, atol=1e-7)
     assert_allclose(m.phase_margin_w[ok], m_full.phase_margin_w, rtol=6e-9)
-    assert_allclose(m.gain_margin_w[ok], m_full.gain_margin_w, rtol=6e-9)
+    assert_allclose(m.gain_margin_w[ok], m_full.gain_margin_w, rtol=1e-9)
     assert_allclose(m.sensitivity_peak[ok], m_full.sensitivity_peak, rtol=1e-9)
     if np.finfo(np.longdouble).eps > 1e-18:
         pytest.skip("no extended precision on this platform")
@@ -989,25 +990,26 @@ def _lapack_vandermonde(nodes, f):
 def test_the_step_horizon_by_bjorck_pereyra_is_lapacks_or_near_the_exact_one(loop, monkeypatch):
     """Through the pipeline at periods from 1e-6 to 1e3 s: the step horizon from Bjorck and
     Pereyra's algorithm against the one from LAPACK's solve of the matrix of powers (the path
-    before) and the one from the 80-bit solution (Lagrange's form). The number of samples it
-    asks for is that of the 80-bit solution, or one apart, where that system's condition
-    number is below 1e6 (from about 1 ms up), and LAPACK's, or one apart on a few points,
-    below 1e5 (the largest term of the bound can be a mode whose residue is at rounding
-    level: the cancelled pair's). Where the condition number is higher (the poles crowd
-    z = 1: 1e6-1e11 below 1 ms, 7e6 on the mean + two-firing loop at 1 ms) a small residue of
-    a pole near 1 is known to a few digits by either solve: there the horizon is held within
-    5 % of the 80-bit one (4.7 % at worst, measured, where LAPACK's is 4.65 % off), and
-    LAPACK's is not compared, its error being its kernels' (OpenBLAS's Haswell kernels on an
-    AMD EPYC without AVX-512: 9.6 % off the 80-bit horizon on the mean + one-firing loop at
-    T = 10 us, where Bjorck and Pereyra's is 1.7 % off; 2 samples from Bjorck and Pereyra's
-    at a condition number of 7e5). A horizon is how long to simulate for the bound to fall
-    below 1e-10 of the final value, far inside the 2 % band; the step metrics it is for are
-    the same bits by either path from 1e-4 s up (below, each path simulates 0.1-4 million
-    samples a point)."""
+    before) and the one from the 80-bit solution (Lagrange's form). Above 1 ms the number of
+    samples it asks for is both of theirs, or one apart on a few points, where the largest
+    term of the bound is a mode whose residue is at rounding level (the cancelled pair's).
+    At 1 ms and below, where that system's condition number is 1e6 or more (the poles crowd
+    z = 1: 1e6-1e11 below 1 ms, 7e6 on the mean + two-firing loop at 1 ms), a small residue
+    of a pole near 1 is known to a few digits at best: there the horizons by the three solves
+    differ by up to 25 %, and an ulp's change of the initial state (LAPACK's or elimination's
+    steady state) moves even the 80-bit one by as much (measured: 631,858 against 819,823
+    samples on the mean + one-firing loop at T = 10 us). What the horizon is for is checked
+    instead: the transient c A^k e0 left there, computed by repeated squaring in 80-bit
+    arithmetic, is below 1e-6 of the final value, four decades inside the 2 % band. (The
+    horizon asks for 1e-10; in this regime the residues' errors leave up to 1.8e-8, at
+    T = 1 us on the mean + one-firing loop, and 1e-14 or less elsewhere, measured.)
+    Elsewhere the horizon is the 80-bit one, or one
+    apart. The step metrics are the same bits by the LAPACK path from 1e-4 s up (below, each
+    path simulates 0.1-4 million samples a point)."""
     from dieselz import closedloop
     d = _designed(loop)
     lp = d.loop
-    fast, plain, exact = (np.full(len(PERIODS), np.nan) for _ in range(3))
+    fast, plain, exact, left = (np.full(len(PERIODS), np.nan) for _ in range(4))
     cond = np.full(len(PERIODS), np.inf)
     # each order's rows apart (the batch's loops are NaN-padded to the largest), as the pipeline
     sizes = np.count_nonzero(np.isfinite(lp.c_s), axis=-1)
@@ -1017,7 +1019,7 @@ def test_the_step_horizon_by_bjorck_pereyra_is_lapacks_or_near_the_exact_one(loo
         a = np.where(ok[:, None, None], lp.a_s[rows, :size, :size], 0.0)
         c = np.where(ok[:, None], lp.c_s[rows, :size], 0.0)
         b = np.where(ok[:, None], lp.b_s[rows, :size], 0.0)
-        e0 = -np.linalg.solve(np.eye(size) - a, b[..., None])[..., 0]
+        e0 = -_numerics.solve_small(np.eye(size) - a, b)
         poles = lp.poles[rows, :size]
         fast[rows] = closedloop._horizon(poles, a, e0, c, ok)
         lam, distinct, _nodes = closedloop.modal_system(poles, ok)
@@ -1027,20 +1029,32 @@ def test_the_step_horizon_by_bjorck_pereyra_is_lapacks_or_near_the_exact_one(loo
             plain[rows] = closedloop._horizon(poles, a, e0, c, ok)
             m.setattr(closedloop, "vandermonde_solve", lambda x, f: _lagrange_solution(x, f).astype(complex))
             exact[rows] = closedloop._horizon(poles, a, e0, c, ok)
+        # the transient c A^k e0 left at k = the horizon, relative to the final value c q_ss:
+        # A^k by repeated squaring in 80-bit arithmetic (an independent construction)
+        for j in np.nonzero(ok & np.isfinite(fast[rows]))[0]:
+            power, x, k = a[j].astype(np.longdouble), e0[j].astype(np.longdouble), int(fast[rows[j]])
+            while k:
+                if k & 1:
+                    x = power @ x
+                power, k = power @ power, k >> 1
+            left[rows[j]] = abs(float(c[j] @ x)) / abs(float(c[j] @ -e0[j]))
     assert_array_equal(np.isfinite(fast), np.isfinite(plain))
     assert_array_equal(np.isfinite(fast), np.isfinite(exact))
     assert np.count_nonzero(np.isfinite(fast)) >= 10
     n_fast, n_plain, n_exact = (np.nan_to_num(k, nan=0.0).astype(np.int64) for k in (fast, plain, exact))
-    # rows without distinct poles (the defective route, every placed row of the generating
-    # set) take no Vandermonde system: cond inf, counted with the well-conditioned ones
-    ill = np.isfinite(cond) & (cond >= 1e6)
-    well = ~(np.isfinite(cond) & (cond >= 1e5))
-    assert np.count_nonzero(well) >= 10
-    assert np.all(np.abs(n_fast - n_exact)[~ill] <= 1)
-    apart = np.abs(n_fast - n_plain)[well]
+    # Above 1 ms every horizon is LAPACK's and the 80-bit one's, or one apart (some of these
+    # rows have condition numbers to 1e13 at long periods, where all three agree), and so
+    # are those at 1 ms and below whose condition number is below 1e6. Where it is higher
+    # (the mean + two-firing loop's is 7e6 at 1 ms itself), the transient left at the horizon
+    # is below 1e-6 of the final value, four decades inside the 2 % band.
+    above = PERIODS > 1.2 * ROUNDING_REGIME_S
+    ill = ~above & np.isfinite(cond) & (cond >= 1e6)
+    assert np.count_nonzero(above) >= 10
+    apart = np.abs(n_fast - n_plain)[above]
     assert np.all(apart <= 1)
-    assert np.count_nonzero(apart) <= max(1, np.count_nonzero(well) // 20)
-    assert np.all((np.abs(n_fast - n_exact) <= 0.05 * np.maximum(n_exact, 1))[ill])
+    assert np.count_nonzero(apart) <= max(1, np.count_nonzero(above) // 20)
+    assert np.all(np.abs(n_fast - n_exact)[~ill] <= 1)
+    assert np.all(np.nan_to_num(left, nan=0.0)[ill] <= 1e-6), np.nanmax(left[ill]) if ill.any() else None
     quick = PERIODS >= 1e-4
     kw = dict(LOOPS[loop])
     engine = kw.pop("engine")
@@ -1135,9 +1149,72 @@ def test_solve_small_is_lapacks_solve(n, kind):
     assert np.all(np.max(np.abs(got - lapack), axis=-1)[well] <= 1e-9 * size[well])
 
 
+def _gepp_in_python_floats(M, rhs):
+    """x of M x = rhs for one system, in Python floats (IEEE doubles, one rounding an
+    operation): partial pivoting taking the first row of the largest |a_ik|, multipliers
+    a_ik / a_kk, rows updated a_ij - l a_kj, then back substitution summing j in ascending
+    order: the operations ``solve_small`` is documented to do, written out one by one."""
+    a = [[float(v) for v in row] for row in M]
+    b = [float(v) for v in rhs]
+    n = len(b)
+    for k in range(n):
+        p = k
+        for i in range(k + 1, n):
+            if abs(a[i][k]) > abs(a[p][k]):
+                p = i
+        a[k], a[p] = a[p], a[k]
+        b[k], b[p] = b[p], b[k]
+        for i in range(k + 1, n):
+            f = a[i][k] / a[k][k]
+            for j in range(k + 1, n):
+                a[i][j] = a[i][j] - f * a[k][j]
+            b[i] = b[i] - f * b[k]
+    x = [0.0] * n
+    for i in range(n - 1, -1, -1):
+        acc = b[i]
+        for j in range(i + 1, n):
+            acc = acc - a[i][j] * x[j]
+        x[i] = acc / a[i][i]
+    return x
+
+
+@pytest.mark.parametrize("kind", _SYSTEM_KINDS)
+def test_solve_small_does_the_documented_operations(kind):
+    """Every row of ``solve_small`` is, to the last bit, the elimination written out in Python
+    floats: so its pivot rule (the first of equal largest |a_ik|, as LAPACK's idamax; the
+    'pivots' kind has exact ties in the first column and small-integer matrices), the order of
+    its updates and of its back substitution are the ones documented."""
+    for n in (2, 3, 4, 5):
+        M, rhs = _small_systems(n, kind, 400)
+        got = _numerics.solve_small(M, rhs)
+        want = np.array([_gepp_in_python_floats(M[i], rhs[i]) for i in range(len(M))])
+        assert_array_equal(got, want, err_msg=f"n = {n}")
+
+
+def test_the_pipeline_solves_with_solve_small(monkeypatch):
+    """The Diophantine equation (17) and the step's steady state go through ``solve_small``
+    (its rows do not depend on the CPU's BLAS kernels), not LAPACK: a design of the paper's
+    loop calls it for both, and with it replaced the design fails."""
+    from dieselz import closedloop, design as dz
+    calls = []
+    real = _numerics.solve_small
+
+    def counted(M, rhs):
+        calls.append(np.shape(M)[-1])
+        return real(M, rhs)
+
+    monkeypatch.setattr(dz, "solve_small", counted)
+    monkeypatch.setattr(closedloop, "solve_small", counted)
+    design_points(**PAPER, period_s=np.array([0.05, 0.1043, 0.3]))
+    assert sorted(calls) == [3, 3], calls            # (17) for the PI governor and (24)'s steady state
+    monkeypatch.setattr(dz, "solve_small", lambda M, rhs: 1 / 0)
+    with pytest.raises(ZeroDivisionError):
+        design_points(**PAPER, period_s=0.1)
+
+
 def test_solve_small_batch_shapes_larger_orders_and_singular_matrices(monkeypatch):
     """Leading axes of any shape, broadcast between M and rhs; each row the same bits alone as
-    in a batch of 20,000 (160 KiB an element's plane); above SMALL_SOLVE_ORDER, and with
+    in a batch of 40,001 (312 KiB an element's plane); above SMALL_SOLVE_ORDER, and with
     CLOSED_FORMS off, LAPACK's solve itself; an exactly singular matrix anywhere in the batch
     raises LinAlgError, as LAPACK's batched solve does."""
     M = RNG.standard_normal((4, 5, 3, 3))
@@ -1146,10 +1223,12 @@ def test_solve_small_batch_shapes_larger_orders_and_singular_matrices(monkeypatc
     assert got.shape == (4, 5, 3) and got.dtype == float
     assert_allclose(got, np.linalg.solve(M, np.broadcast_to(rhs, (4, 5, 3))[..., None])[..., 0], rtol=1e-10, atol=1e-12)
     assert_allclose(_numerics.solve_small(M[0, 0], rhs[0]), np.linalg.solve(M[0, 0], rhs[0]), rtol=1e-12)
-    big, big_rhs = _small_systems(3, "pivots", 20_000)
-    whole = _numerics.solve_small(big, big_rhs)
-    for i in RNG.choice(len(big), 200, replace=False):
-        assert_array_equal(_numerics.solve_small(big[i:i + 1], big_rhs[i:i + 1]), whole[i:i + 1])
+    for n in (3, 5):                      # 40,001 rows: 312 KiB an element's plane, above numpy's
+        big, big_rhs = _small_systems(n, "pivots", 40_001)     # 256 KiB temporary elision
+        whole = _numerics.solve_small(big, big_rhs)
+        for i in RNG.choice(len(big), 100, replace=False):
+            assert_array_equal(_numerics.solve_small(big[i:i + 1], big_rhs[i:i + 1]), whole[i:i + 1])
+        assert_array_equal(_numerics.solve_small(big[:17], big_rhs[:17]), whole[:17])
     order = _numerics.SMALL_SOLVE_ORDER + 1
     M7, r7 = _small_systems(order, "normal", 50)
     assert_array_equal(_numerics.solve_small(M7, r7), np.linalg.solve(M7, r7[..., None])[..., 0])
