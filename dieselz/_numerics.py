@@ -700,14 +700,17 @@ SMALL_SOLVE_ORDER = 5
 
 
 def solve_small(M, rhs):
-    """x of the batched real systems M x = rhs, M (..., n, n), rhs (..., n): what
-    ``np.linalg.solve(M, rhs[..., None])[..., 0]`` gives, to rounding.
+    """x of the batched real systems M x = rhs, M (..., n, n), rhs (..., n), in float64: what
+    ``np.linalg.solve(M, rhs[..., None])[..., 0]`` gives, to rounding, for finite systems
+    (a NaN or inf spreads to the whole row here, to part of it in LAPACK's).
 
     Up to SMALL_SOLVE_ORDER (and with CLOSED_FORMS) by Gaussian elimination with partial
     pivoting, LAPACK's getrf pivot rule (the first row of largest |a_ik|), elementwise over
     the batch, which lies on the contiguous axis: every operation out of place and correctly
     rounded, so a row's x does not depend on its batch. Larger systems go to LAPACK. An exactly
-    zero pivot raises LinAlgError("Singular matrix"), as LAPACK's solve does."""
+    zero pivot raises LinAlgError("Singular matrix"), LAPACK's rule (which of the systems
+    singular in exact arithmetic meet one differs between the two orders of elimination; the
+    callers pass regular systems only)."""
     M = np.asarray(M, dtype=float)
     rhs = np.asarray(rhs, dtype=float)
     n = M.shape[-1]
