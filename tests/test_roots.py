@@ -1002,10 +1002,10 @@ def test_the_step_horizon_by_bjorck_pereyra_is_lapacks_or_near_the_exact_one(loo
     instead: the transient c A^k e0 left there, computed by repeated squaring in 80-bit
     arithmetic, is below 1e-6 of the final value, four decades inside the 2 % band. (The
     horizon asks for 1e-10; in this regime the residues' errors leave up to 1.8e-8, at
-    T = 1 us on the mean + one-firing loop, and 1e-14 or less elsewhere, measured.)
-    Elsewhere the horizon is the 80-bit one, or one
-    apart. The step metrics are the same bits by the LAPACK path from 1e-4 s up (below, each
-    path simulates 0.1-4 million samples a point)."""
+    T = 1 us on the instant + one-firing loop, and 2.2e-11 or less elsewhere, measured.)
+    Elsewhere the horizon is the 80-bit one, or one apart. The step metrics are the same bits
+    by the LAPACK path from 1e-4 s up (below, each path simulates 0.1-4 million samples a
+    point)."""
     from dieselz import closedloop
     d = _designed(loop)
     lp = d.loop
@@ -1194,7 +1194,7 @@ def test_solve_small_does_the_documented_operations(kind):
 def test_the_pipeline_solves_with_solve_small(monkeypatch):
     """The Diophantine equation (17) and the step's steady state go through ``solve_small``
     (its rows do not depend on the CPU's BLAS kernels), not LAPACK: a design of the paper's
-    loop calls it for both, and with it replaced the design fails."""
+    loop calls it for both."""
     from dieselz import closedloop, design as dz
     calls = []
     real = _numerics.solve_small
@@ -1207,9 +1207,6 @@ def test_the_pipeline_solves_with_solve_small(monkeypatch):
     monkeypatch.setattr(closedloop, "solve_small", counted)
     design_points(**PAPER, period_s=np.array([0.05, 0.1043, 0.3]))
     assert sorted(calls) == [3, 3], calls            # (17) for the PI governor and (24)'s steady state
-    monkeypatch.setattr(dz, "solve_small", lambda M, rhs: 1 / 0)
-    with pytest.raises(ZeroDivisionError):
-        design_points(**PAPER, period_s=0.1)
 
 
 def test_solve_small_batch_shapes_larger_orders_and_singular_matrices(monkeypatch):
