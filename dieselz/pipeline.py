@@ -81,15 +81,31 @@ def _merge(parts, groups, size):
     return type(parts[0])(**values)
 
 
+# Rows per call of the design stages. A chunk has a fixed cost of some 5 ms (the core's few
+# thousand numpy calls, whatever their length: a 1-point chunk takes 5-7 ms, nearly as long as
+# a 16-point one), so longer chunks spread it thinner: 74.5k instructions a point at 4,096,
+# 65.9k at 8,192 and 64.3k at 16,384 on the ideal loop, 241.5k / 222.8k / 215.3k on the mean +
+# one-firing loop (callgrind, one chunk). 8,192 takes most of that for half the memory of
+# 16,384. In wall time, interleaved fresh-process runs of the chunk change alone put 8,192
+# ahead of 4,096 (6.9 against 7.7 us a point on the ideal loop, 18.2 against 20.9 on the mean
+# + one-firing loop, glibc's default malloc, medians of 5); bench/'s section 2 cannot tell the
+# three apart from one run to the next. A larger batch is taken CHUNK_POINTS rows at a time
+# (``_by_order``), longer ones leave the cache: one design_points call over 100,000 periods
+# took 10.2 us a point, the same in 8,192-point calls 9.1 (medians of 5, interleaved). A row
+# gets the same bits in any batch (tests/test_loop.py), so the split changes no result.
+CHUNK_POINTS = 8192
+
+
 def _by_order(plant: SampledPlant, fn, *row_args, key=None):
     """``fn(plant_of_one_order, *args_of_those_rows)`` for each order in the batch (and value
-    of ``key``, e.g. the method), merged back into row order."""
+    of ``key``, e.g. the method), CHUNK_POINTS rows at most a call, merged back into row order."""
     order = np.ravel(plant.order)
     code = order if key is None else order * 2 + np.ravel(key)
     orders = distinct_ints(code)
-    if orders.size == 1:
+    if orders.size == 1 and order.size <= CHUNK_POINTS:
         return fn(plant.take(np.arange(order.size)), *row_args)
-    groups = [np.nonzero(code == n)[0] for n in orders]
+    groups = [rows[i:i + CHUNK_POINTS] for rows in (np.nonzero(code == n)[0] for n in orders)
+              for i in range(0, rows.size, CHUNK_POINTS)]
     parts = [fn(plant.take(rows), *(np.asarray(a)[rows] for a in row_args)) for rows in groups]
     return _merge(parts, groups, order.size)
 

@@ -29,6 +29,7 @@ from .design import REASONS, damping_of
 from ._numerics import select
 from .engine import RPM_PER_RAD_S
 from .errors import OutputError, RequirementFailed, SpecError
+from .pipeline import CHUNK_POINTS as _PIPELINE_CHUNK
 from .pipeline import design_points
 from .spec import Spec
 
@@ -39,16 +40,9 @@ __all__ = [
     "Progress", "run_sweep",
 ]
 
-# Points per design_points batch. A chunk has a fixed cost of some 5 ms (the core's few
-# thousand numpy calls, whatever their length: a 1-point chunk takes 5-7 ms, nearly as long as
-# a 16-point one), so longer chunks spread it thinner: 74.5k instructions a point at 4,096,
-# 65.9k at 8,192 and 64.3k at 16,384 on the ideal loop, 241.5k / 222.8k / 215.3k on the mean +
-# one-firing loop (callgrind, one chunk). 8,192 takes most of that for half the memory of
-# 16,384. In wall time, interleaved fresh-process runs of the chunk change alone put 8,192
-# ahead of 4,096 (6.9 against 7.7 us a point on the ideal loop, 18.2 against 20.9 on the mean
-# + one-firing loop, glibc's default malloc, medians of 5); bench/'s section 2 cannot tell the
-# three apart from one run to the next.
-CHUNK_POINTS = 8192
+# Points per design_points call: the pipeline's own chunk (pipeline.CHUNK_POINTS, where its
+# length is measured), so that a chunk of the sweep is one call of each design stage.
+CHUNK_POINTS = _PIPELINE_CHUNK
 FULL_RACK = 1.0            # full rack travel; the propeller law above it is a row with a reason
 PROGRESS_AFTER_S = 1.0     # the progress bar appears once a sweep has run this long
 MAX_POINTS = 10**12        # a grid beyond this is a typo (it would run for years)

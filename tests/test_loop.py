@@ -356,6 +356,55 @@ def test_a_chunk_of_the_sweep_is_the_same_bits_as_its_points_in_small_batches(me
     assert compared >= 40
 
 
+# one row of the batch (place, mean + two firings + 25 deg, T = 0.16 s) is a design the check calls
+# numerically_unreliable, whose step overflows: numpy's warning, not this test's subject
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning", "ignore:invalid value encountered:RuntimeWarning")
+def test_a_batch_longer_than_a_chunk_is_designed_a_chunk_at_a_time_with_the_same_results(monkeypatch):
+    """design_points takes a batch longer than pipeline.CHUNK_POINTS that many rows at a time
+    (each design stage sees no more), and returns the same arrays, bit for bit, dtypes and
+    shapes too, as in one piece: here on plants of orders 2 to 6 and more, both methods, mixed in
+    the batch, split at 128 rows against not split at all."""
+    import dieselz.pipeline as pipeline
+    from _references import _leaves
+    e = load_spec(SPEC).engine
+    n = 2_500
+    rng = np.random.default_rng(7)
+    kw = dict(cylinders=e.cylinders, stroke=e.stroke, rpm=e.rpm, power_kw=e.power_kw,
+              fuel_rate_kg_s=e.fuel_rate_kg_s, rack=e.rack, inertia_kgm2=e.inertia_kgm2,
+              period_s=rng.uniform(0.01, 0.6, n), speed_measurement=rng.choice(["instant", "mean"], n),
+              computation_delay=rng.integers(0, 3, n), injection_delay_deg=rng.choice([0.0, 25.0], n),
+              method=rng.choice(["cancel", "place"], n, p=[0.8, 0.2]), compare_paper=True, cross_check=False)
+    seen = []
+    stages = pipeline._design_stages
+
+    def counted(plant, *args, **kwargs):
+        seen.append(plant.period_s.size)
+        return stages(plant, *args, **kwargs)
+
+    monkeypatch.setattr(pipeline, "_design_stages", counted)
+    monkeypatch.setattr(pipeline, "CHUNK_POINTS", 10**9)
+    whole = design_points(**kw)
+    codes = {(int(o), str(m)) for o, m in zip(whole.plant.order, kw["method"])}
+    assert len(seen) == len(codes) >= 10           # one call for each order and method
+    seen.clear()
+    monkeypatch.setattr(pipeline, "CHUNK_POINTS", 128)
+    split = design_points(**kw)
+    assert max(seen) == 128 and sum(seen) == n and len(seen) > 2 * len(codes)
+    assert {2, 3, 4, 5, 6} <= set(whole.plant.order.tolist())
+    a, b = dict(_leaves(whole)), dict(_leaves(split))
+    assert a.keys() == b.keys() and len(a) >= 60
+    for name in a:
+        assert a[name].dtype == b[name].dtype and a[name].shape == b[name].shape, name
+        assert a[name].tobytes() == b[name].tobytes(), name
+
+
+def test_the_sweep_chunk_is_the_pipelines():
+    """A sweep's chunk is one call of each design stage (sweep.CHUNK_POINTS is the pipeline's)."""
+    import dieselz.pipeline as pipeline
+    from dieselz.sweep import CHUNK_POINTS
+    assert CHUNK_POINTS == pipeline.CHUNK_POINTS
+
+
 def test_batch_of_mixed_orders_equals_each_point_alone():
     """One vectorised call over plants of orders 2 to 6 equals each point designed alone."""
     e = load_spec(SPEC).engine
