@@ -24,8 +24,11 @@
    the mean + one-firing-delay loop, in a fresh process a run (with glibc's default malloc,
    and interleaved with those, with the sweep command's setting, dieselz/_alloc.py), the
    1,000,000-point CSV sweep to a file (and its ratio to the python-control loop's per-point
-   time of section 1), design with and without its PNGs. With --readme the figures replace
-   README.md's performance tables (between the markers README_BEGIN and README_END).
+   time of section 1), design with and without its PNGs; beside each, interleaved with it, the
+   same row of the code the issue measured (ISSUE_CODE, from this clone's git history), and
+   the target scaled by how much slower than in the issue's figures that code ran: the
+   machine's speed in this run. With --readme the figures replace README.md's performance
+   tables (between the markers README_BEGIN and README_END).
 
 Not a test: it prints numbers. Run with .venv/bin/python bench/bench_sweep.py [--quick] [--readme],
 or make bench [BENCH_ARGS=--readme].
@@ -138,55 +141,134 @@ def peak_rss_mib(args):
 
 TARGET_REPEATS = 5          # the issue's table: medians of at least five
 
+# The code the performance issue's "now" column was measured on: main as the issue was filed
+# (2026-12-13), before the loop options (which is why the issue's mean + one-firing row says
+# "(new)"). Run beside this code in the same run (section 7), it tells the speed of the hour:
+# each target scaled by how much slower than the issue's figure that code runs now.
+ISSUE_CODE = "ae93e02db7db974ed758daf1ecc68257493c2730"
+# the issue's "now" column: the ideal core (us a point), the 1M-point CSV sweep, design with its
+# PNGs and with --no-plots (s); the mean + one-firing row had none, and is scaled as the ideal core
+ISSUE_NOW = {"ideal": 12.0, "sweep": 16.4, "design": 1.7, "no-plots": 0.15}
+ISSUE_CLI = "import sys; from dieselz.cli import main; sys.exit(main())"   # that code's console script
+
+
+def issue_code_tree(tmp):
+    """ISSUE_CODE's dieselz/ unpacked under ``tmp`` from this clone's history (git archive);
+    the directory to put on PYTHONPATH, or None (and why) where git or the commit is missing."""
+    import io
+    import tarfile
+    try:
+        tar = subprocess.run(["git", "-C", str(ROOT), "archive", "--format=tar", ISSUE_CODE, "dieselz"],
+                             check=True, capture_output=True).stdout
+    except (OSError, subprocess.CalledProcessError) as exc:
+        return None, f"git archive {ISSUE_CODE[:7]} failed ({exc}): a clone with the history is needed"
+    tree = Path(tmp) / "issue-code"
+    with tarfile.open(fileobj=io.BytesIO(tar)) as archive:
+        archive.extractall(tree, filter="data") if hasattr(tarfile, "data_filter") else archive.extractall(tree)
+    return tree, None
+
+
+def interleaved_walls(commands, repeats):
+    """Median wall time of each of ``commands`` ({name: (argv, env or None)}), run one after
+    another ``repeats`` times, interleaved so that every side sees the same hour."""
+    times = {name: [] for name in commands}
+    for _ in range(repeats):
+        for name, (args, env) in commands.items():
+            t0 = time.perf_counter()
+            subprocess.run(args, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+            times[name].append(time.perf_counter() - t0)
+    return {name: statistics.median(v) for name, v in times.items()}
+
 
 def issue_table(spec, results, opts):
     """7. The issue "Performance"'s table: each row measured here (median of TARGET_REPEATS
-    at least), beside its target. Returns the rows: (what, measured text, target text, met)."""
+    at least), beside its target, and beside the same row of ISSUE_CODE (the code the issue
+    measured) run interleaved with it. Returns the rows: (what, measured text, the issue's
+    code's text, target text, met, scaled target text, met scaled)."""
     n_core = 20_000 if opts.quick else 100_000
     n_big = 100_000 if opts.quick else 1_000_000
     reps = 3 if opts.quick else TARGET_REPEATS
-    print(f"7. the performance issue's table: medians of {reps}, {results['cores']} cores, measured side by side here")
+    print(f"7. the performance issue's table: medians of {reps}, {results['cores']} cores, measured side by side here,"
+          f" beside the code the issue measured ({ISSUE_CODE[:7]})")
     results["n_core"] = n_core
     names = ("ideal", "mean+1")
-    # The core rows: each run in a fresh process (``--core-probe``), so that the heap this
-    # process grew in sections 1-6 (python-control, scipy, 65,536-point chunks) does not weigh
-    # on them (it did: 9.1 against 7.3 us a point, measured), with glibc's default malloc as a
-    # Python caller of the library has it, and, interleaved with those, with the sweep
-    # command's setting (dieselz/_alloc.py: process-wide and for good, hence a process a run).
-    probe = {(name, malloc): [] for name in names for malloc in ("default", "keep")}
-    for _ in range(reps):
-        for name, malloc in probe:
-            out = subprocess.run([sys.executable, __file__, "--core-probe", name, malloc, str(n_core)],
-                                 check=True, capture_output=True, text=True).stdout
-            probe[name, malloc].append(float(out))
-    results["malloc"] = {k: 1e6 * statistics.median(v) / n_core for k, v in probe.items()}
-    core = {name: results["malloc"][name, "default"] for name in names}
-    print(f"   the core, {n_core:,} points in a fresh process a run, with the sweep command's malloc setting: "
-          + ", ".join(f"{name} {results['malloc'][name, 'keep']:.1f} us/point" for name in names))
-    rows = [(f"`design_points`, ideal 5RTA58, {n_core:,} points in-process",
-             f"{core['ideal']:.1f} µs/point ({1e6 / core['ideal']:,.0f} points/s)", "≤ 6 µs/point",
-             core["ideal"] <= 6.0),
-            ("the same on a mean-measurement + one-firing-delay loop",
-             f"{core['mean+1']:.1f} µs/point ({1e6 / core['mean+1']:,.0f} points/s)", "≤ 20 µs/point",
-             core["mean+1"] <= 20.0)]
     with tempfile.TemporaryDirectory() as tmp:
+        tree, why = issue_code_tree(tmp)
+        if tree is None:
+            print(f"   (the issue's code is not run: {why})")
+        old_env = None if tree is None else dict(os.environ, PYTHONPATH=str(tree), DIESELZ_BENCH_TREE=str(tree))
+        # The core rows: each run in a fresh process (``--core-probe``), so that the heap this
+        # process grew in sections 1-6 (python-control, scipy, 65,536-point chunks) does not weigh
+        # on them (it did: 9.1 against 7.3 us a point, measured), with glibc's default malloc as a
+        # Python caller of the library has it, and, interleaved with those, with the sweep
+        # command's setting (dieselz/_alloc.py: process-wide and for good, hence a process a run),
+        # and the issue's code's ideal core.
+        probe = {(name, malloc): [] for name in names for malloc in ("default", "keep")}
+        if tree is not None:
+            probe["ideal", "issue"] = []
+        for _ in range(reps):
+            for name, malloc in probe:
+                out = subprocess.run([sys.executable, __file__, "--core-probe", name,
+                                      "default" if malloc == "issue" else malloc, str(n_core)],
+                                     check=True, capture_output=True, text=True,
+                                     env=old_env if malloc == "issue" else None).stdout
+                probe[name, malloc].append(float(out))
+        results["malloc"] = {k: 1e6 * statistics.median(v) / n_core for k, v in probe.items()}
+        core = {name: results["malloc"][name, "default"] for name in names}
+        old = {"ideal": results["malloc"].get(("ideal", "issue"))}
+        print(f"   the core, {n_core:,} points in a fresh process a run, with the sweep command's malloc setting: "
+              + ", ".join(f"{name} {results['malloc'][name, 'keep']:.1f} us/point" for name in names))
         out = os.path.join(tmp, "big.csv")
-        cmd = [str(DIESELZ), "sweep", str(SPEC), "--period", f"{PERIOD[0]}:{PERIOD[1]}:{n_big}", "--format", "csv",
-               "--output", out, "--quiet"]
-        med, lo, hi = process_wall(cmd, reps)
-        pc = results["pyctl_s_per_point"] * n_big
-        rows.append((f"`dieselz sweep ... --period 0.02:0.6:{n_big}` `--format csv --output FILE`, whole process",
-                     f"{med:.1f} s ({pc / med:,.0f}× the python-control loop's {results['pyctl_s_per_point'] * 1e3:.1f} ms"
-                     f" per point in this run)", "≤ 6 s, ≥ 1,000×", med <= 6.0 and pc / med >= 1000.0))
-        for extra, what, target, limit in (([], "with its four PNGs", "≤ 1.0 s", 1.0),
-                                           (["--no-plots"], "`--no-plots`", "≤ 0.2 s", 0.2)):
-            cmd = [str(DIESELZ), "design", str(SPEC), "--out", os.path.join(tmp, "d")] + extra
-            med, lo, hi = process_wall(cmd, reps)
-            rows.append((f"`dieselz design engines/5rta58.toml` {what}, whole process", f"{med:.2f} s", target,
-                         med <= limit))
+        period = ["--period", f"{PERIOD[0]}:{PERIOD[1]}:{n_big}", "--format", "csv", "--output", out, "--quiet"]
+        commands = {"sweep": ([str(DIESELZ), "sweep", str(SPEC)] + period, None)}
+        design = [str(SPEC), "--out", os.path.join(tmp, "d")]
+        commands["design"] = ([str(DIESELZ), "design"] + design, None)
+        commands["no-plots"] = ([str(DIESELZ), "design"] + design + ["--no-plots"], None)
+        if tree is not None:
+            for name, (args, _env) in list(commands.items()):
+                commands[name, "issue"] = ([sys.executable, "-c", ISSUE_CLI] + args[1:], old_env)
+        walls = interleaved_walls(commands, reps)
+        old.update({name: walls.get((name, "issue")) for name in ("sweep", "design", "no-plots")})
+    # how much slower than in the issue's figures its code runs now: the hour's speed, per row
+    now = dict(ISSUE_NOW, sweep=ISSUE_NOW["sweep"] * n_big / 1_000_000)     # --quick: a tenth of the sweep
+    speed = {name: (None if old.get(name) is None else old[name] / now[name]) for name in now}
+    speed["mean+1"] = speed["ideal"]
+    pc = results["pyctl_s_per_point"] * n_big
+    rows = []
+
+    def row(what, got_text, key, got, target, unit, fmt, extra_ok=True, extra_text=""):
+        old_text = "not run" if old.get(key) is None else f"{fmt.format(old[key])} {unit}"
+        if key == "mean+1":
+            old_text = "(no such loop)"
+        met = got <= target and extra_ok
+        if speed[key] is None:
+            scaled_text, met_scaled = "not run", None
+        else:
+            scaled = target * speed[key]
+            scaled_text = f"≤ {fmt.format(scaled)} {unit}{extra_text} (× {speed[key]:.2f})"
+            met_scaled = got <= scaled and extra_ok
+        rows.append((what, got_text, old_text, f"≤ {fmt.format(target)} {unit}{extra_text}", met, scaled_text,
+                     met_scaled))
+
+    row(f"`design_points`, ideal 5RTA58, {n_core:,} points in-process",
+        f"{core['ideal']:.1f} µs/point ({1e6 / core['ideal']:,.0f} points/s)", "ideal", core["ideal"], 6.0, "µs", "{:.1f}")
+    row("the same on a mean-measurement + one-firing-delay loop",
+        f"{core['mean+1']:.1f} µs/point ({1e6 / core['mean+1']:,.0f} points/s)", "mean+1", core["mean+1"], 20.0, "µs",
+        "{:.1f}")
+    med = walls["sweep"]
+    row(f"`dieselz sweep ... --period 0.02:0.6:{n_big:,}` `--format csv --output FILE`, whole process",
+        f"{med:.1f} s ({pc / med:,.0f}× the python-control loop's {results['pyctl_s_per_point'] * 1e3:.1f} ms"
+        f" per point in this run)", "sweep", med, 6.0 * n_big / 1_000_000, "s", "{:.1f}",
+        extra_ok=pc / med >= 1000.0, extra_text=", ≥ 1,000×")
+    row("`dieselz design engines/5rta58.toml` with its four PNGs, whole process", f"{walls['design']:.2f} s",
+        "design", walls["design"], 1.0, "s", "{:.2f}")
+    row("`dieselz design engines/5rta58.toml` `--no-plots`, whole process", f"{walls['no-plots']:.2f} s",
+        "no-plots", walls["no-plots"], 0.2, "s", "{:.2f}")
     width = max(len(r[0]) for r in rows)
-    for what, got, target, met in rows:
-        print(f"   {what:<{width}}  {got:<60} target {target:<18} {'met' if met else 'NOT MET'}")
+    for what, got, old_text, target, met, scaled, met_scaled in rows:
+        print(f"   {what:<{width}}  {got:<60} issue's code {old_text:<16} target {target:<18} "
+              f"{'met' if met else 'NOT MET':<8} scaled {scaled:<28} "
+              f"{'-' if met_scaled is None else 'met' if met_scaled else 'NOT MET'}")
     return rows
 
 
@@ -203,9 +285,13 @@ def write_readme(rows, results):
     if not sep or not sep2:
         raise SystemExit(f"README.md: the markers {README_BEGIN!r} and {README_END!r} are missing")
     lines = ["", f"Measured by `make bench` on a {results['cores']}-core machine: medians of "
-             f"{TARGET_REPEATS} or more, both sides in one run.", "",
-             "| | measured | target | |", "|---|---|---|---|"]
-    lines += [f"| {what} | {got} | {target} | {'met' if met else 'not met'} |" for what, got, target, met in rows]
+             f"{TARGET_REPEATS} or more, all sides in one run, interleaved. \"The issue's code\" is "
+             f"{ISSUE_CODE[:7]}, the code the issue's figures were measured on, run beside this one: the "
+             "scaled target is the target times how much slower than in the issue that code ran in this run.", "",
+             "| | measured | the issue's code | target | | scaled target | |", "|---|---|---|---|---|---|---|"]
+    lines += [f"| {what} | {got} | {old_text} | {target} | {'met' if met else 'not met'} | {scaled} | "
+              f"{'' if met_scaled is None else 'met' if met_scaled else 'not met'} |"
+              for what, got, old_text, target, met, scaled, met_scaled in rows]
     lines += ["", "| loop | points | dieselz | python-control loop | ratio |", "|---|---|---|---|---|"]
     for name, n, rate_dz, rate_pc in results["throughput"]:
         lines.append(f"| {name} | {n:,} | {rate_dz:,.0f} points/s ({1e6 / rate_dz:.1f} µs per point) | "
@@ -235,6 +321,10 @@ def core_probe(name, malloc, n):
     if malloc == "keep":
         from dieselz._alloc import keep_freed_memory
         keep_freed_memory()
+    tree = os.environ.get("DIESELZ_BENCH_TREE")
+    if tree:                               # the issue's code: make sure it is what runs
+        import dieselz
+        assert Path(dieselz.__file__).resolve().is_relative_to(Path(tree).resolve()), dieselz.__file__
     spec = load_spec(SPEC)
     spec = spec if name == "ideal" else real_loop(spec)
     dieselz_core(spec, 100)()
