@@ -119,7 +119,10 @@ def _check_loop(injection_delay_deg, speed_measurement, computation_delay):
         if not np.all(np.isfinite(computation_delay) & (computation_delay >= 0)
                       & (computation_delay == np.round(computation_delay))):
             problems.append("computation_delay: must be a whole number of firings >= 0")
-    unknown = sorted(set(np.asarray(speed_measurement).astype(str).tolist()) - set(MEASUREMENTS))
+    given = np.ravel(np.asarray(speed_measurement).astype(str, copy=False))
+    # one value throughout (a sweep's chunk): one comparison over the batch, not a set of its strings
+    values = {str(given[0])} if given.size and bool(np.all(given == given[0])) else set(given.tolist())
+    unknown = sorted(values - set(MEASUREMENTS))
     if unknown:
         problems.append(f"speed_measurement: must be one of {', '.join(MEASUREMENTS)} (got {', '.join(map(repr, unknown))})")
     if problems:
