@@ -575,6 +575,8 @@ def test_a_plant_of_too_high_an_order_is_refused_per_point():
     ({"injection_delay_deg": np.nan}, "injection_delay_deg"),
     ({"injection_delay_deg": -10.0}, "injection_delay_deg"),
     ({"speed_measurement": "Mean"}, "speed_measurement"),
+    ({"speed_measurement": np.array(["mean"] * 4 + ["Mean"]), "period_s": np.full(5, 0.1)}, "speed_measurement"),
+    ({"speed_measurement": np.array(["Mean"] * 5), "period_s": np.full(5, 0.1)}, "speed_measurement"),
     ({"computation_delay": 1.7}, "computation_delay"),
     ({"computation_delay": -1}, "computation_delay"),
 ])
@@ -584,6 +586,8 @@ def test_the_library_refuses_bad_loop_inputs(kwargs, word):
         design_points(cylinders=e.cylinders, stroke=e.stroke, rpm=e.rpm, power_kw=e.power_kw,
                       fuel_rate_kg_s=e.fuel_rate_kg_s, rack=e.rack, inertia_kgm2=e.inertia_kgm2, **kwargs)
     assert info.value.problems[0].startswith(word)
+    if word == "speed_measurement":
+        assert info.value.problems[0].endswith("(got 'Mean')")
 
 
 @pytest.mark.parametrize("delay,injection_deg", [(1, 0.0), (2, 30.0), (0, 100.0)])
