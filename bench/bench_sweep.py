@@ -149,7 +149,13 @@ ISSUE_CODE = "ae93e02db7db974ed758daf1ecc68257493c2730"
 # the issue's "now" column: the ideal core (us a point), the 1M-point CSV sweep, design with its
 # PNGs and with --no-plots (s); the mean + one-firing row had none, and is scaled as the ideal core
 ISSUE_NOW = {"ideal": 12.0, "sweep": 16.4, "design": 1.7, "no-plots": 0.15}
-ISSUE_CLI = "import sys; from dieselz.cli import main; sys.exit(main())"   # that code's console script
+# that code's console script, refusing to run any other dieselz (python -c puts the working
+# directory first on sys.path: run from this clone, it would import this clone's dieselz)
+ISSUE_CLI = ("import os, pathlib, sys, dieselz\n"
+             "tree = pathlib.Path(os.environ['DIESELZ_BENCH_TREE']).resolve()\n"
+             "assert pathlib.Path(dieselz.__file__).resolve().is_relative_to(tree), dieselz.__file__\n"
+             "from dieselz.cli import main\n"
+             "sys.exit(main())")
 
 
 def issue_code_tree(tmp):
@@ -169,13 +175,13 @@ def issue_code_tree(tmp):
 
 
 def interleaved_walls(commands, repeats):
-    """Median wall time of each of ``commands`` ({name: (argv, env or None)}), run one after
-    another ``repeats`` times, interleaved so that every side sees the same hour."""
+    """Median wall time of each of ``commands`` ({name: (argv, env or None, cwd or None)}), run
+    one after another ``repeats`` times, interleaved so that every side sees the same hour."""
     times = {name: [] for name in commands}
     for _ in range(repeats):
-        for name, (args, env) in commands.items():
+        for name, (args, env, cwd) in commands.items():
             t0 = time.perf_counter()
-            subprocess.run(args, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+            subprocess.run(args, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, cwd=cwd)
             times[name].append(time.perf_counter() - t0)
     return {name: statistics.median(v) for name, v in times.items()}
 
@@ -220,13 +226,13 @@ def issue_table(spec, results, opts):
               + ", ".join(f"{name} {results['malloc'][name, 'keep']:.1f} us/point" for name in names))
         out = os.path.join(tmp, "big.csv")
         period = ["--period", f"{PERIOD[0]}:{PERIOD[1]}:{n_big}", "--format", "csv", "--output", out, "--quiet"]
-        commands = {"sweep": ([str(DIESELZ), "sweep", str(SPEC)] + period, None)}
+        commands = {"sweep": ([str(DIESELZ), "sweep", str(SPEC)] + period, None, None)}
         design = [str(SPEC), "--out", os.path.join(tmp, "d")]
-        commands["design"] = ([str(DIESELZ), "design"] + design, None)
-        commands["no-plots"] = ([str(DIESELZ), "design"] + design + ["--no-plots"], None)
+        commands["design"] = ([str(DIESELZ), "design"] + design, None, None)
+        commands["no-plots"] = ([str(DIESELZ), "design"] + design + ["--no-plots"], None, None)
         if tree is not None:
-            for name, (args, _env) in list(commands.items()):
-                commands[name, "issue"] = ([sys.executable, "-c", ISSUE_CLI] + args[1:], old_env)
+            for name, (args, _env, _cwd) in list(commands.items()):
+                commands[name, "issue"] = ([sys.executable, "-c", ISSUE_CLI] + args[1:], old_env, str(tree))
         walls = interleaved_walls(commands, reps)
         old.update({name: walls.get((name, "issue")) for name in ("sweep", "design", "no-plots")})
     # how much slower than in the issue's figures its code runs now: the hour's speed, per row
