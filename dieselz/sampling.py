@@ -200,14 +200,26 @@ def discretise(gain, t1_s, t2_s, period_s, delay_s=0.0, mean=False, computation_
         np.broadcast_to(np.asarray(hf_gain, dtype=float), shape)))
     l, f = delay_split(tau, T)
     r0 = 1.0 - f                           # the part of the interval after the switch
+    # Every switch on a firing (f = 0: the paper's loop, and whole-firing delays) and every pole
+    # finite: r0 = 1, so the functions at r0 are those at 1 (a product by 1.0 is exact), and
+    # those at f are exact zeros (f times the finite exp_dd1(0) = 1, exp_dd2(0, 0) = 1/2, ...);
+    # they are taken as such rather than computed, the same bits (tests/test_loop.py) for five
+    # fewer exponential functions on the batch (ten with the mean-speed measurement).
+    whole = not np.any(f) and bool(np.all(np.isfinite(a_) & np.isfinite(b_)))
 
     e_a, e_b = np.exp(a_), np.exp(b_)
     e_ab = exp_dd(a_, b_)
     # Functions of A as (f(b), f[b, a], f(a)). Gamma0 = Psi(r0) B, Gamma1 = e^{A r0} Psi(f) B.
-    psi_r0 = (r0 * exp_dd1(r0 * b_), r0 * r0 * exp_dd2(r0 * a_, r0 * b_), r0 * exp_dd1(r0 * a_))
+    if whole:
+        zeros = np.zeros_like(f)
+        psi_r0 = (exp_dd1(b_), exp_dd2(a_, b_), exp_dd1(a_))
+        psi_f = (zeros, zeros, zeros)
+        e_r0 = (e_b, e_ab, e_a)
+    else:
+        psi_r0 = (r0 * exp_dd1(r0 * b_), r0 * r0 * exp_dd2(r0 * a_, r0 * b_), r0 * exp_dd1(r0 * a_))
+        psi_f = (f * exp_dd1(f * b_), f * f * exp_dd2(f * a_, f * b_), f * exp_dd1(f * a_))
+        e_r0 = (np.exp(r0 * b_), r0 * exp_dd(r0 * a_, r0 * b_), np.exp(r0 * a_))
     g0 = _tri_b(psi_r0)
-    psi_f = (f * exp_dd1(f * b_), f * f * exp_dd2(f * a_, f * b_), f * exp_dd1(f * a_))
-    e_r0 = (np.exp(r0 * b_), r0 * exp_dd(r0 * a_, r0 * b_), np.exp(r0 * a_))
     g1 = _tri_b(_tri_mul(e_r0, psi_f))
 
     def c_of(v):                           # C v
@@ -228,9 +240,10 @@ def discretise(gain, t1_s, t2_s, period_s, delay_s=0.0, mean=False, computation_
     if np.any(mean):
         # The mean over the last interval, over z^{l+2} A0(z):
         #   C Psi(1) adj(zI - Phi) (Gamma0 z + Gamma1) + (C Jb z + C Ja) A0(z)
-        w = (exp_dd1(b_), exp_dd2(a_, b_), exp_dd1(a_))             # Psi(1)
+        w = psi_r0 if whole else (exp_dd1(b_), exp_dd2(a_, b_), exp_dd1(a_))     # Psi(1)
         wm = _tri_mul(w, (-e_a, e_ab, -e_b))                        # Psi(1) (Phi - tr Phi I)
-        omega_f = (f * f * exp_phi2(f * b_), f ** 3 * exp_dd3(f * a_, f * b_), f * f * exp_phi2(f * a_))
+        omega_f = psi_f if whole else (f * f * exp_phi2(f * b_), f ** 3 * exp_dd3(f * a_, f * b_),
+                                       f * f * exp_phi2(f * a_))
         ja = _tri_b(omega_f)
         ja = tuple(x + y for x, y in zip(ja, _tri_b(_tri_mul(psi_r0, psi_f))))
         jb = (r0 ** 3 * exp_dd3(r0 * a_, r0 * b_), r0 * r0 * exp_phi2(r0 * a_))

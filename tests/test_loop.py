@@ -651,3 +651,44 @@ def test_a_design_without_the_cross_check_is_the_same_design():
             elif isinstance(x, np.ndarray):
                 np.testing.assert_array_equal(x, y, err_msg=f"{path}.{f.name}")
     same(full, lean, "")
+
+
+@pytest.mark.parametrize("mean", [False, True])
+def test_a_batch_switching_on_the_firings_is_discretised_to_the_same_bits_as_one_with_a_fraction(mean, monkeypatch):
+    """``discretise`` takes the functions at r0 = 1 and at f = 0 as what they are (the same
+    arrays, exact zeros) when no row of the batch has a fractional delay: each row then has the
+    bits the general form gives it, here computed beside one row with an injection delay of
+    0.3 of a firing (which makes the whole batch take the general form). Plants stable,
+    integrating and unstable, T from 1 us to 1,000 s, computation delays 0-2."""
+    import dieselz.sampling as sampling
+    rng = np.random.default_rng(5)
+    n = 400
+    gain = rng.uniform(10.0, 500.0, n)
+    t1 = np.exp(rng.uniform(np.log(1e-3), np.log(10.0), n))
+    t2 = np.where(rng.random(n) < 0.7, np.exp(rng.uniform(np.log(1e-3), np.log(100.0), n)),
+                  rng.choice([np.inf, -5.0, -0.5], n))           # integrating or unstable: hf_gain
+    T = np.exp(rng.uniform(np.log(1e-6), np.log(1e3), n))
+    delay = rng.integers(0, 3, n)
+    hf = gain / (t1 * np.where(np.isfinite(t2), t2, 1.0))
+    calls = []
+    exp_dd1 = sampling.exp_dd1
+    monkeypatch.setattr(sampling, "exp_dd1", lambda x: calls.append(1) or exp_dd1(x))
+
+    def plants(extra):
+        tau = np.r_[np.zeros(n), [0.3 * 0.05]][: n + extra]
+        args = [np.r_[v, [w]][: n + extra] for v, w in ((gain, 100.0), (t1, 1.0), (t2, 2.0), (T, 0.05),
+                                                          (delay, 0), (hf, 50.0))]
+        calls.clear()
+        with np.errstate(all="ignore"):              # exp overflows on the unstable plants at long T
+            p = discretise(args[0], args[1], args[2], args[3], tau, mean, args[4], hf_gain=args[5])
+        return p, len(calls)
+
+    fast, fast_calls = plants(0)
+    general, general_calls = plants(1)
+    assert fast_calls < general_calls                    # the fast form ran (2 exp_dd1 against 4+)
+    assert general.delay_fraction[-1] == pytest.approx(0.3) and not np.any(fast.delay_fraction)
+    for name in ("b", "a", "poles", "b_speed"):
+        x, y = getattr(fast, name), getattr(general, name)[:n]
+        width = x.shape[-1]
+        assert x.tobytes() == np.ascontiguousarray(y[:, :width]).tobytes(), name
+        assert not np.any(y[:, width:]), name          # the general batch's padding is zeros
