@@ -90,9 +90,11 @@ def _merge(parts, groups, size):
 # ahead of 4,096 (6.9 against 7.7 us a point on the ideal loop, 18.2 against 20.9 on the mean
 # + one-firing loop, glibc's default malloc, medians of 5); bench/'s section 2 cannot tell the
 # three apart from one run to the next. A larger batch is taken CHUNK_POINTS rows at a time
-# (``_by_order``), longer ones leave the cache: one design_points call over 100,000 periods
-# took 10.2 us a point, the same in 8,192-point calls 9.1 (medians of 5, interleaved). A row
-# gets the same bits in any batch (tests/test_loop.py), so the split changes no result.
+# (``_by_order``): one design_points call over 100,000 periods took 10.2 us a point, the same
+# in 8,192-point calls 9.1 (medians of 5, interleaved), and with the split 9.95 (its plants are
+# still computed on the whole batch, and the parts merged); it bounds the temporaries, so that
+# a 1,000,000-point call peaks at 2.3 GiB (about twice its result) instead of 3.6. A row gets
+# the same bits in any batch (tests/test_loop.py), so the split changes no result.
 CHUNK_POINTS = 8192
 
 
