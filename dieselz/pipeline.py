@@ -176,12 +176,16 @@ def automatic_wn(plant: SampledPlant, zeta, kappa, ms_max):
     at_top = idx == _WN_GRID - 1
     hi = np.where(at_top, lo, np.take_along_axis(grid_t, np.minimum(idx + 1, _WN_GRID - 1)[:, None], axis=-1)[:, 0])
     for _ in range(_BISECTIONS):
+        # each row stops once its own bracket is down to rounding, whatever its batch's other
+        # rows still need: a row went on bisecting while the slowest row of its batch did, so
+        # its wn depended in the last bit on which rows it was designed with
+        going = ~((hi - lo) <= 4 * np.finfo(float).eps * hi)
+        if not np.any(going):
+            break
         mid = np.sqrt(lo * hi)
         good = _feasible(plant, zeta, mid / T, kappa, ms_max)
-        lo = np.where(good & ~at_top, mid, lo)
-        hi = np.where(good | at_top, hi, mid)
-        if np.all((hi - lo) <= 4 * np.finfo(float).eps * hi):
-            break
+        lo = np.where(going & good & ~at_top, mid, lo)
+        hi = np.where(going & ~good & ~at_top, mid, hi)
     # what set it: the sampling rule (the top of the range), or the Ms bound / the stability
     # limit just above it
     above_stable = close_loop(plant, design_place(plant, zeta, hi / T, kappa)).stable

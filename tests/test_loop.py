@@ -356,46 +356,69 @@ def test_a_chunk_of_the_sweep_is_the_same_bits_as_its_points_in_small_batches(me
     assert compared >= 40
 
 
+def _split_and_whole(monkeypatch, kw, chunk):
+    """design_points(**kw) in one piece and split at ``chunk`` rows (pipeline.CHUNK_POINTS), and
+    the row counts the design stages were called with in each."""
+    import dieselz.pipeline as pipeline
+    from _references import _leaves
+    seen = {"whole": [], "split": []}
+    stages = pipeline._design_stages
+    for name, size in (("whole", 10**9), ("split", chunk)):
+        def counted(plant, *args, _seen=seen[name], **kwargs):
+            _seen.append(plant.period_s.size)
+            return stages(plant, *args, **kwargs)
+        monkeypatch.setattr(pipeline, "_design_stages", counted)
+        monkeypatch.setattr(pipeline, "CHUNK_POINTS", size)
+        with np.errstate(all="ignore"):
+            seen[name + "_design"] = design_points(**kw)
+    a, b = dict(_leaves(seen["whole_design"])), dict(_leaves(seen["split_design"]))
+    assert a.keys() == b.keys()
+    for name in a:
+        assert a[name].dtype == b[name].dtype and a[name].shape == b[name].shape, name
+        assert a[name].tobytes() == b[name].tobytes(), name
+    return seen["whole_design"], seen["whole"], seen["split"], len(a)
+
+
 # one row of the batch (place, mean + two firings + 25 deg, T = 0.16 s) is a design the check calls
 # numerically_unreliable, whose step overflows: numpy's warning, not this test's subject
 @pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning", "ignore:invalid value encountered:RuntimeWarning")
 def test_a_batch_longer_than_a_chunk_is_designed_a_chunk_at_a_time_with_the_same_results(monkeypatch):
     """design_points takes a batch longer than pipeline.CHUNK_POINTS that many rows at a time
-    (each design stage sees no more), and returns the same arrays, bit for bit, dtypes and
-    shapes too, as in one piece: here on plants of orders 2 to 6 and more, both methods, mixed in
-    the batch, split at 128 rows against not split at all."""
-    import dieselz.pipeline as pipeline
-    from _references import _leaves
+    (no call of the design stages gets more), and returns the same arrays, bit for bit, dtypes
+    and shapes too, as in one piece: on plants of orders 2 to 8, both methods and the paper's
+    design compared, mixed in the batch, split at 128 rows against not split at all; and on a
+    batch of one order, which in one piece is one call with no merge."""
     e = load_spec(SPEC).engine
+    common = dict(cylinders=e.cylinders, stroke=e.stroke, rpm=e.rpm, power_kw=e.power_kw,
+                  fuel_rate_kg_s=e.fuel_rate_kg_s, rack=e.rack, inertia_kgm2=e.inertia_kgm2, cross_check=False)
     n = 2_500
     rng = np.random.default_rng(7)
+    kw = dict(common, period_s=rng.uniform(0.01, 0.6, n), speed_measurement=rng.choice(["instant", "mean"], n),
+              computation_delay=rng.integers(0, 3, n), injection_delay_deg=rng.choice([0.0, 25.0], n),
+              method=rng.choice(["cancel", "place"], n, p=[0.8, 0.2]), compare_paper=True)
+    whole, calls, split, fields = _split_and_whole(monkeypatch, kw, 128)
+    codes = {(int(o), str(m)) for o, m in zip(whole.plant.order, kw["method"])}
+    assert len(calls) == len(codes) >= 10           # in one piece: one call for each order and method
+    assert max(split) == 128 and sum(split) == n and len(split) > 2 * len(codes)
+    assert {2, 3, 4, 5, 6} <= set(whole.plant.order.tolist()) and fields >= 60
+    one_order = dict(common, period_s=rng.uniform(0.01, 0.6, 300))
+    whole, calls, split, _ = _split_and_whole(monkeypatch, one_order, 128)
+    assert calls == [300] and split == [128, 128, 44]
+
+
+def test_a_placed_row_has_the_same_bits_in_any_batch(monkeypatch):
+    """The automatic natural frequency of a placed design is each row's own bisection: a row
+    alone, or in any part of a split batch, gets the bits it gets beside slower rows (it went on
+    bisecting while the batch's slowest row did, and differed in the last bit when a split
+    batch left it without them: 2 rows of these 400 at 8 rows a part)."""
+    e = load_spec(SPEC).engine
+    rng = np.random.default_rng(3)
+    n = 400
     kw = dict(cylinders=e.cylinders, stroke=e.stroke, rpm=e.rpm, power_kw=e.power_kw,
               fuel_rate_kg_s=e.fuel_rate_kg_s, rack=e.rack, inertia_kgm2=e.inertia_kgm2,
-              period_s=rng.uniform(0.01, 0.6, n), speed_measurement=rng.choice(["instant", "mean"], n),
-              computation_delay=rng.integers(0, 3, n), injection_delay_deg=rng.choice([0.0, 25.0], n),
-              method=rng.choice(["cancel", "place"], n, p=[0.8, 0.2]), compare_paper=True, cross_check=False)
-    seen = []
-    stages = pipeline._design_stages
-
-    def counted(plant, *args, **kwargs):
-        seen.append(plant.period_s.size)
-        return stages(plant, *args, **kwargs)
-
-    monkeypatch.setattr(pipeline, "_design_stages", counted)
-    monkeypatch.setattr(pipeline, "CHUNK_POINTS", 10**9)
-    whole = design_points(**kw)
-    codes = {(int(o), str(m)) for o, m in zip(whole.plant.order, kw["method"])}
-    assert len(seen) == len(codes) >= 10           # one call for each order and method
-    seen.clear()
-    monkeypatch.setattr(pipeline, "CHUNK_POINTS", 128)
-    split = design_points(**kw)
-    assert max(seen) == 128 and sum(seen) == n and len(seen) > 2 * len(codes)
-    assert {2, 3, 4, 5, 6} <= set(whole.plant.order.tolist())
-    a, b = dict(_leaves(whole)), dict(_leaves(split))
-    assert a.keys() == b.keys() and len(a) >= 60
-    for name in a:
-        assert a[name].dtype == b[name].dtype and a[name].shape == b[name].shape, name
-        assert a[name].tobytes() == b[name].tobytes(), name
+              period_s=np.exp(rng.uniform(np.log(1e-3), np.log(2.0), n)), method="place", cross_check=False,
+              max_sensitivity=rng.uniform(1.2, 2.5, n), damping_ratio=rng.uniform(0.3, 0.95, n))
+    _split_and_whole(monkeypatch, kw, 8)
 
 
 def test_the_sweep_chunk_is_the_pipelines():
