@@ -715,3 +715,16 @@ def test_a_batch_switching_on_the_firings_is_discretised_to_the_same_bits_as_one
         width = x.shape[-1]
         assert x.tobytes() == np.ascontiguousarray(y[:, :width]).tobytes(), name
         assert not np.any(y[:, width:]), name          # the general batch's padding is zeros
+    # a pole that is not finite (T1 = 0, T = inf) keeps the general form: there f times its
+    # functions is not zero (0 inf), and the rows get the general form's bits
+    bad = dict(gain=np.array([100.0, 100.0, 50.0]), t1=np.array([0.0, 1.0, 1.0]), t2=np.array([2.0, 2.0, 3.0]),
+               T=np.array([0.05, np.inf, 0.1]))
+    with np.errstate(all="ignore"):
+        calls.clear()
+        odd = discretise(bad["gain"], bad["t1"], bad["t2"], bad["T"], 0.0, mean, 0)
+        assert len(calls) > 2
+        ref = discretise(np.r_[bad["gain"], 1.0], np.r_[bad["t1"], 1.0], np.r_[bad["t2"], 2.0],
+                         np.r_[bad["T"], 0.05], np.r_[0.0, 0.0, 0.0, 0.3 * 0.05], mean, 0)
+    for name in ("b", "a", "poles", "b_speed"):
+        x, y = getattr(odd, name), getattr(ref, name)[:3]
+        assert x.tobytes() == np.ascontiguousarray(y[:, :x.shape[-1]]).tobytes(), name
