@@ -171,6 +171,9 @@ def issue_code_tree(tmp):
     tree = Path(tmp) / "issue-code"
     with tarfile.open(fileobj=io.BytesIO(tar)) as archive:
         archive.extractall(tree, filter="data") if hasattr(tarfile, "data_filter") else archive.extractall(tree)
+    # its bytecode, as `make bench` compiles this code's: with PYTHONDONTWRITEBYTECODE each of
+    # its processes compiled it again (34 ms of a --no-plots run, measured by review)
+    subprocess.run([sys.executable, "-m", "compileall", "-q", str(tree)], check=True)
     return tree, None
 
 
@@ -236,7 +239,9 @@ def issue_table(spec, results, opts):
         walls = interleaved_walls(commands, reps)
         old.update({name: walls.get((name, "issue")) for name in ("sweep", "design", "no-plots")})
     # how much slower than in the issue's figures its code runs now: the hour's speed, per row
-    now = dict(ISSUE_NOW, sweep=ISSUE_NOW["sweep"] * n_big / 1_000_000)     # --quick: a tenth of the sweep
+    # --quick: a tenth of the sweep (its start-up is then a larger share: the factor printed for
+    # it is not the machine's speed, and its row is held to a stricter ratio)
+    now = dict(ISSUE_NOW, sweep=ISSUE_NOW["sweep"] * n_big / 1_000_000)
     speed = {name: (None if old.get(name) is None else old[name] / now[name]) for name in now}
     speed["mean+1"] = speed["ideal"]
     pc = results["pyctl_s_per_point"] * n_big
@@ -292,8 +297,9 @@ def write_readme(rows, results):
         raise SystemExit(f"README.md: the markers {README_BEGIN!r} and {README_END!r} are missing")
     lines = ["", f"Measured by `make bench` on a {results['cores']}-core machine: medians of "
              f"{TARGET_REPEATS} or more, all sides in one run, interleaved. \"The issue's code\" is "
-             f"{ISSUE_CODE[:7]}, the code the issue's figures were measured on, run beside this one: the "
-             "scaled target is the target times how much slower than in the issue that code ran in this run.", "",
+             f"{ISSUE_CODE[:7]}, the code the issue's figures were measured on, run beside this one: a row's "
+             "scaled target is its target times how much slower than in the issue that code ran that row in "
+             "this run (the mean + one-firing row, which it has not, takes the ideal core's factor).", "",
              "| | measured | the issue's code | target | | scaled target | |", "|---|---|---|---|---|---|---|"]
     lines += [f"| {what} | {got} | {old_text} | {target} | {'met' if met else 'not met'} | {scaled} | "
               f"{'' if met_scaled is None else 'met' if met_scaled else 'not met'} |"
@@ -405,9 +411,14 @@ def main():
     print()
 
     print(f"2. chunk size (dieselz core, 65,536 points, median of {repeats})")
+    import dieselz.pipeline as pipeline
     for chunk in (1024, 2048, 4096, 8192, 16384):
         sweep = sw.Sweep.from_options([spec], period=f"{PERIOD[0]}:{PERIOD[1]}:65536")
-        t = median_time(lambda: [None for _ in sweep.chunks(chunk)], max(3, repeats // 2))
+        pipeline.CHUNK_POINTS = chunk            # design_points would split a longer chunk itself
+        try:
+            t = median_time(lambda: [None for _ in sweep.chunks(chunk)], max(3, repeats // 2))
+        finally:
+            pipeline.CHUNK_POINTS = sw.CHUNK_POINTS
         print(f"   {chunk:>6} points/chunk: {65536 / t:>10,.0f} points/s")
     print()
 
