@@ -26,8 +26,8 @@
    1,000,000-point CSV sweep to a file (and its ratio to the python-control loop's per-point
    time of section 1), design with and without its PNGs; beside each, interleaved with it, the
    same row of the code the issue measured (ISSUE_CODE, from this clone's git history), and
-   the target scaled by how much slower than in the issue's figures that code ran: the
-   machine's speed in this run. With --readme the figures replace README.md's performance
+   the target scaled by how much slower than in the issue's figures that code ran that row:
+   the machine's speed in this run, row by row. With --readme the figures replace README.md's performance
    tables (between the markers README_BEGIN and README_END).
 
 Not a test: it prints numbers. Run with .venv/bin/python bench/bench_sweep.py [--quick] [--readme],
@@ -248,9 +248,8 @@ def issue_table(spec, results, opts):
     rows = []
 
     def row(what, got_text, key, got, target, unit, fmt, extra_ok=True, extra_text=""):
-        old_text = "not run" if old.get(key) is None else f"{fmt.format(old[key])} {unit}"
-        if key == "mean+1":
-            old_text = "(no such loop)"
+        old_text = ("(no such loop)" if key == "mean+1" else "not run" if old.get(key) is None
+                    else f"{fmt.format(old[key])} {unit}")
         met = got <= target and extra_ok
         if speed[key] is None:
             scaled_text, met_scaled = "not run", None

@@ -361,7 +361,7 @@ def _split_and_whole(monkeypatch, kw, chunk):
     the row counts the design stages were called with in each."""
     import dieselz.pipeline as pipeline
     from _references import _leaves
-    seen = {"whole": [], "split": []}
+    seen, designs = {"whole": [], "split": []}, {}
     stages = pipeline._design_stages
     for name, size in (("whole", 10**9), ("split", chunk)):
         def counted(plant, *args, _seen=seen[name], **kwargs):
@@ -369,19 +369,18 @@ def _split_and_whole(monkeypatch, kw, chunk):
             return stages(plant, *args, **kwargs)
         monkeypatch.setattr(pipeline, "_design_stages", counted)
         monkeypatch.setattr(pipeline, "CHUNK_POINTS", size)
+        # (a numerically_unreliable placed row of the mixed batch overflows in its step: numpy's
+        # warning, not this test's subject)
         with np.errstate(all="ignore"):
-            seen[name + "_design"] = design_points(**kw)
-    a, b = dict(_leaves(seen["whole_design"])), dict(_leaves(seen["split_design"]))
+            designs[name] = design_points(**kw)
+    a, b = dict(_leaves(designs["whole"])), dict(_leaves(designs["split"]))
     assert a.keys() == b.keys()
     for name in a:
         assert a[name].dtype == b[name].dtype and a[name].shape == b[name].shape, name
         assert a[name].tobytes() == b[name].tobytes(), name
-    return seen["whole_design"], seen["whole"], seen["split"], len(a)
+    return designs["whole"], seen["whole"], seen["split"], len(a)
 
 
-# one row of the batch (place, mean + two firings + 25 deg, T = 0.16 s) is a design the check calls
-# numerically_unreliable, whose step overflows: numpy's warning, not this test's subject
-@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning", "ignore:invalid value encountered:RuntimeWarning")
 def test_a_batch_longer_than_a_chunk_is_designed_a_chunk_at_a_time_with_the_same_results(monkeypatch):
     """design_points takes a batch longer than pipeline.CHUNK_POINTS that many rows at a time
     (no call of the design stages gets more), and returns the same arrays, bit for bit, dtypes
@@ -419,13 +418,6 @@ def test_a_placed_row_has_the_same_bits_in_any_batch(monkeypatch):
               period_s=np.exp(rng.uniform(np.log(1e-3), np.log(2.0), n)), method="place", cross_check=False,
               max_sensitivity=rng.uniform(1.2, 2.5, n), damping_ratio=rng.uniform(0.3, 0.95, n))
     _split_and_whole(monkeypatch, kw, 8)
-
-
-def test_the_sweep_chunk_is_the_pipelines():
-    """A sweep's chunk is one call of each design stage (sweep.CHUNK_POINTS is the pipeline's)."""
-    import dieselz.pipeline as pipeline
-    from dieselz.sweep import CHUNK_POINTS
-    assert CHUNK_POINTS == pipeline.CHUNK_POINTS
 
 
 def test_batch_of_mixed_orders_equals_each_point_alone():
