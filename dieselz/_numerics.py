@@ -623,6 +623,60 @@ def poly_roots_small(desc, guesses=None, exact_pairs=True):
     return roots
 
 
+def real_roots_small(desc):
+    """``poly_roots_small``'s roots of real polynomials of degree 1 or 2 (descending, (..., m+1),
+    no guesses) where they are real, in real arithmetic: (roots (..., m) float, ok (...) bool).
+    On the rows ``ok`` the roots are the real parts of ``poly_roots_small``'s, bit for bit,
+    whose imaginary parts there are zero; the other rows (a zero or non-finite coefficient,
+    a complex pair or a double root, a set the check refuses) are left to it.
+
+    The same operations in the same order on the real parts: the closed form, its Newton step
+    kept only where it lowers |f| (``_polish``) and the check against the polynomial (the
+    set rebuilt by ``expand_roots``). A complex sum, product or square root with zero
+    imaginary parts has the real one's real part (the other terms are exact zeros), and
+    numpy's complex quotient x/y is then x (1/y) (Smith's form: one reciprocal and one
+    product), which is how it is written here. The margins' crossover and sensitivity
+    polynomials are of these degrees on the paper's cancelled loop, where the complex path
+    was some 5 ms of an 8,192-point chunk's 8 per polynomial (line profile)."""
+    desc = np.asarray(desc, dtype=float)
+    m = desc.shape[-1] - 1
+    with np.errstate(all="ignore"):
+        monic = desc / desc[..., :1]
+        ok = last_all(np.isfinite(desc)) & (desc[..., 0] != 0) & (desc[..., m] != 0)
+        if m == 1:
+            # the closed form -c; its Newton step is exactly 0 (f(-c) = -c + c = 0), and the
+            # rebuilt polynomial is the given one
+            root = -monic[..., 1]
+            return root[..., None], ok & np.isfinite(root)
+        if m != 2:
+            raise ValueError(f"real_roots_small: degree {m}, not 1 or 2")
+        b, c = monic[..., 1], monic[..., 2]
+        t = 0.25 * b * b - c                          # _quadratic: disc = sqrt(b^2/4 - c)
+        ok &= t > 0                                   # two distinct real roots (else: complex)
+        disc = np.sqrt(np.where(ok, t, 1.0))
+        sign = np.where(disc * (-0.5 * b) >= 0, 1.0, -1.0)
+        big = -0.5 * b + sign * disc
+        small = c * (1.0 / big)                       # c / big (big != 0 where t > 0)
+        roots = []
+        for r in (big, small):                        # _polish(monic, raw, steps=1)
+            f = (r + b) * r + c                       # horner: ((1 r) + b) r + c
+            df = 2.0 * r + b                          # the derivative's coefficients (2, b)
+            step = np.where(df != 0, f * (1.0 / df), 0.0)
+            trial = r - step
+            f_trial = (trial + b) * trial + c
+            better = np.isfinite(trial) & (np.abs(f_trial) < np.abs(f))
+            roots.append(np.where(better, trial, r))
+        r0, r1 = roots
+        # the check: expand_roots of the set and of -|set|, against the monic polynomial
+        rebuilt1, rebuilt0 = -r0 - r1, 0.0 - r1 * -r0
+        a0, a1 = np.abs(r0), np.abs(r1)
+        size1, size0 = a0 + a1, 0.0 - -a1 * a0
+        err = np.maximum(np.abs(rebuilt1 - b) / np.where(size1 > 0, size1, 1.0),
+                         np.abs(rebuilt0 - c) / np.where(size0 > 0, size0, 1.0))
+        ok &= np.isfinite(r0) & np.isfinite(r1) & (err <= ROOTS_BACKWARD_TOL)
+    return np.stack([r0, r1], axis=-1), ok
+
+
 def horner(coeffs, x):
     """Batched Horner over the last axis of ``coeffs`` (descending); ``x`` broadcasts against
     ``coeffs[..., 0]``: acc = acc * x + c from the leading coefficient, the same operations in
@@ -634,12 +688,32 @@ def horner(coeffs, x):
     shape = np.broadcast_shapes(coeffs.shape[:-1], np.shape(x))
     if coeffs.shape[-1] == 0:
         return np.zeros(shape, dtype=np.result_type(coeffs, x))
+    if len(shape) == 2 and shape[-1] > 1 and coeffs.ndim == 3 and coeffs.shape[-2] == 1 and np.ndim(x) == 2:
+        return _horner_points_last(coeffs[:, 0, :], x, shape)
     acc = np.empty(shape, dtype=np.result_type(coeffs, x))
     acc[...] = coeffs[..., 0]
     for i in range(1, coeffs.shape[-1]):
         acc = acc * x
         acc += coeffs[..., i]
     return acc
+
+
+def _horner_points_last(coeffs, x, shape):
+    """``horner`` of (B, m+1) polynomials at (B, k) points each (k > 1; either B may be 1),
+    computed on (k, B) arrays: in the (B, k) layout every ``acc += c`` broadcasts a column
+    over rows of k elements, and numpy's loop over such a short axis costs some 35 ns a row
+    (0.19 against 0.07 ms at 8,192 x 2, real). The same operations on the same elements, and
+    the products on long contiguous loops as before (numpy's vector loops round a complex
+    product otherwise than its scalar ones), so the same bits."""
+    rows, k = shape
+    c = np.ascontiguousarray(np.broadcast_to(coeffs, (rows, coeffs.shape[-1])).T)     # c[i, row]
+    xt = np.ascontiguousarray(np.broadcast_to(x, shape).T)                             # x[j, row]
+    acc = np.empty((k, rows), dtype=np.result_type(coeffs, x))
+    acc[...] = c[0]
+    for i in range(1, c.shape[0]):
+        acc = acc * xt
+        acc += c[i]
+    return np.ascontiguousarray(acc.T)
 
 
 def horner_on_quadratic(coeffs, s, t):

@@ -12,8 +12,9 @@ from math import comb
 
 import numpy as np
 
+from . import _numerics
 from ._numerics import (_companion_roots, distinct_ints, horner, last_all, last_any, last_argmax, last_argmin, last_max,
-                        poly_roots_small, polymul, select)
+                        poly_roots_small, polymul, real_roots_small, select)
 from .design import cancelled_denominator
 
 __all__ = ["Margins", "open_loop", "open_loop_cancelled", "open_loop_at_w", "margins", "sensitivity_peak", "w_to_rad_s"]
@@ -129,8 +130,15 @@ def _positive_real_roots(asc, guesses=0):
     safe = select(finite[..., None], desc, np.eye(1, deg + 1, 0)[0])
     counts = np.broadcast_to(np.asarray(guesses, dtype=int), batch)
     roots = np.empty(batch + (deg,), complex)
-    for count in distinct_ints(counts):                # rows apart by their factor count
-        rows = counts == count
+    done = np.zeros(batch, bool)
+    if deg <= 2 and _numerics.CLOSED_FORMS:
+        # real roots of a linear or quadratic row without a factor to divide out: the same
+        # bits in real arithmetic (``real_roots_small``), the other rows as below
+        real_roots, done = real_roots_small(safe)
+        done &= counts == 0
+        roots[done] = real_roots[done]
+    for count in distinct_ints(counts[~done]):         # rows apart by their factor count
+        rows = (counts == count) & ~done
         roots[rows] = poly_roots_small(safe[rows], np.full((np.count_nonzero(rows), count), -1.0) if count else None,
                                        exact_pairs=False)
     # Roots with Re > 0 and a small imaginary part: a double (or near-double) positive root,

@@ -1239,3 +1239,120 @@ def test_solve_small_batch_shapes_larger_orders_and_singular_matrices(monkeypatc
         _numerics.solve_small(singular, r3)
     with pytest.raises(np.linalg.LinAlgError, match="Singular matrix"):
         np.linalg.solve(singular, r3[..., None])
+
+
+def _linear_and_quadratic_rows(degree, n=20_000):
+    """Real polynomials (descending) of ``degree`` 1 or 2 of every kind the margins meet and
+    worse: coefficients over 300 decades, near-double and double roots, complex pairs, zero,
+    tiny and non-finite coefficients, a leading coefficient at the margins' 1e-14 floor."""
+    rng = np.random.default_rng(degree * 1009)
+    desc = rng.standard_normal((n, degree + 1)) * 10.0 ** rng.uniform(-150, 150, (n, degree + 1))
+    k = n // 10
+    desc[:k] = rng.standard_normal((k, degree + 1))                      # plain
+    if degree == 2:
+        r = rng.uniform(-1, 1, k)                                        # near-double roots
+        gap = r * 10.0 ** rng.uniform(-16, -2, k)
+        desc[k:2 * k] = np.stack([np.ones(k), -(2 * r + gap), r * (r + gap)], axis=-1)
+        desc[2 * k:2 * k + 50] = [1.0, -2.0, 1.0]                          # an exact double root
+        im = 10.0 ** rng.uniform(-12, 0, k)                              # complex pairs, some near-real
+        desc[3 * k:4 * k] = np.stack([np.ones(k), -2 * r, r * r + im * im], axis=-1)
+    desc[4 * k:4 * k + 200, -1] = 0.0                                    # a root at z = 0
+    desc[4 * k + 200:4 * k + 400, 0] = 1e-14 * np.sign(rng.standard_normal(200))
+    for j, bad in enumerate((np.inf, -np.inf, np.nan, 0.0)):
+        desc[5 * k + 100 * j:5 * k + 100 * (j + 1), rng.integers(0, degree + 1)] = bad
+    return desc
+
+
+@pytest.mark.parametrize("degree", [1, 2])
+def test_real_roots_small_is_poly_roots_small_bit_for_bit(degree):
+    """The margins' real-arithmetic roots of linear and quadratic rows are the real parts of
+    the complex closed forms' (``poly_roots_small``), bit for bit, on every row they take;
+    they take most real-rooted rows, and leave the complex pairs, double roots, zero and
+    non-finite coefficients to the complex path."""
+    desc = _linear_and_quadratic_rows(degree)
+    with np.errstate(all="ignore"):
+        want = poly_roots_small(np.where(np.isfinite(desc) & (desc[:, :1] != 0), desc, [1.0] + [0.0] * degree))
+        got, ok = _numerics.real_roots_small(desc)
+    assert got.shape == (len(desc), degree) and ok.shape == (len(desc),)
+    assert_array_equal(got[ok].view(np.int64), want[ok].real.view(np.int64))
+    assert np.all(want[ok].imag == 0)
+    finite = np.all(np.isfinite(desc), axis=-1) & (desc[:, 0] != 0)
+    assert not ok[~finite].any() and not ok[desc[:, -1] == 0].any()
+    real_rooted = finite & (desc[:, -1] != 0) & np.all(want.imag == 0, axis=-1)
+    assert ok[:2000][real_rooted[:2000]].all(), "every plain real-rooted row"
+    assert np.count_nonzero(ok) >= 0.75 * np.count_nonzero(real_rooted) > 5_000
+    if degree == 2:
+        assert not ok[np.any(want.imag != 0, axis=-1)].any()
+        assert not ok[2000 * 2:2000 * 2 + 50].any()                # the exact double root
+        near = slice(2000, 4000)
+        assert 100 < np.count_nonzero(ok[near]) < 2000, "some near-double rows each way"
+    with pytest.raises(ValueError, match="degree 3"):
+        _numerics.real_roots_small(np.ones((2, 4)))
+
+
+def test_the_margins_with_and_without_the_real_roots_are_the_same_bits(monkeypatch):
+    """The margins (crossovers, Ms) of the paper's loop and of delayed and placed loops with
+    the real-arithmetic roots (as designed) and with every row on the complex path, bit for
+    bit: whole designs from 1e-3 to 1e3 s, and from 1e-6 s the margins of the loops whose
+    plant keeps one order (a design below 1e-3 s simulates its step for millions of samples)."""
+    from dieselz import frequency
+    from _references import _leaves
+    calls = []
+
+    def complex_only(desc):
+        calls.append(desc.shape)
+        return np.zeros(desc.shape[:-1] + (desc.shape[-1] - 1,)), np.zeros(desc.shape[:-1], bool)
+
+    slow = PERIODS[PERIODS >= ROUNDING_REGIME_S]
+    fast = {loop: _designed(loop) for loop in LOOPS}
+    fast_slow = {loop: _run_at(loop, slow) for loop in LOOPS}
+    monkeypatch.setattr(frequency, "real_roots_small", complex_only)
+    for loop in LOOPS:
+        plain = _run_at(loop, slow)
+        for name, value in _leaves(fast_slow[loop].margins):
+            assert_array_equal(value, dict(_leaves(plain.margins))[name], err_msg=f"{loop}: {name}")
+        d = fast[loop]
+        if np.unique(d.plant.order).size == 1:
+            placed = LOOPS[loop].get("method") == "place"
+            num, den = (frequency.open_loop if placed else frequency.open_loop_cancelled)(d.plant, d.controller)
+            for name, value in _leaves(frequency.margins(num, den, d.plant.period_s)):
+                assert_array_equal(value, dict(_leaves(d.margins))[name], err_msg=f"{loop}: {name}")
+    assert calls, "the margins must have met linear and quadratic rows"
+
+
+def _run_at(loop, periods):
+    kw = dict(LOOPS[loop])
+    engine = kw.pop("engine")
+    if kw.get("natural_frequency_rad_s", 0.0) is None:
+        kw["natural_frequency_rad_s"] = np.nan
+    return design_points(**engine, **kw, period_s=periods)
+
+
+def _horner_rows_first(coeffs, x):
+    """Horner on the (B, k) layout, as ``horner`` computes other shapes."""
+    acc = np.empty(np.broadcast_shapes(coeffs.shape[:-1], x.shape), dtype=np.result_type(coeffs, x))
+    acc[...] = coeffs[..., 0]
+    for i in range(1, coeffs.shape[-1]):
+        acc = acc * x
+        acc += coeffs[..., i]
+    return acc
+
+
+@pytest.mark.parametrize("rows_c, rows_x", [(5000, 5000), (1, 5000), (5000, 1)])
+@pytest.mark.parametrize("kind", [float, complex])
+def test_horner_at_several_points_a_row_is_the_same_bits_points_last(rows_c, rows_x, kind):
+    """``horner`` of (B, 1, m+1) polynomials at (B, k) points computes on (k, B) arrays: the
+    same values, dtype and C layout as on (B, k), and a row's alone."""
+    rng = np.random.default_rng(rows_c + 3 * rows_x)
+    for m, k in ((1, 2), (3, 3), (6, 5)):
+        c = rng.standard_normal((rows_c, 1, m + 1)) * 10.0 ** rng.uniform(-100, 100, (rows_c, 1, 1))
+        x = rng.standard_normal((rows_x, k)) * 10.0 ** rng.uniform(-3, 3, (rows_x, k))
+        if kind is complex:
+            x = x + 1j * rng.standard_normal((rows_x, k))
+        for j, special in enumerate((np.inf, np.nan, 0.0, -1e300)):
+            x[j::97, 0] = special
+        got = _numerics.horner(c, x)
+        want = _horner_rows_first(c, x)
+        assert got.dtype == want.dtype and got.shape == want.shape and got.flags.c_contiguous
+        assert_array_equal(got.view(float), want.view(float))
+        assert_array_equal(_numerics.horner(c[-1:], x[-1:]), got[-1:])
