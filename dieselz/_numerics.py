@@ -700,20 +700,26 @@ def horner(coeffs, x):
 
 def _horner_points_last(coeffs, x, shape):
     """``horner`` of (B, m+1) polynomials at (B, k) points each (k > 1; either B may be 1),
-    computed on (k, B) arrays: in the (B, k) layout every ``acc += c`` broadcasts a column
-    over rows of k elements, and numpy's loop over such a short axis costs some 35 ns a row
-    (0.19 against 0.07 ms at 8,192 x 2, real). The same operations on the same elements, and
-    the products on long contiguous loops as before (numpy's vector loops round a complex
-    product otherwise than its scalar ones), so the same bits."""
+    computed on (k, B) arrays (``horner_t``): in the (B, k) layout every ``acc += c``
+    broadcasts a column over rows of k elements, and numpy's loop over such a short axis
+    costs some 35 ns a row (0.19 against 0.07 ms at 8,192 x 2, real)."""
     rows, k = shape
     c = np.ascontiguousarray(np.broadcast_to(coeffs, (rows, coeffs.shape[-1])).T)     # c[i, row]
     xt = np.ascontiguousarray(np.broadcast_to(x, shape).T)                             # x[j, row]
-    acc = np.empty((k, rows), dtype=np.result_type(coeffs, x))
-    acc[...] = c[0]
-    for i in range(1, c.shape[0]):
-        acc = acc * xt
-        acc += c[i]
-    return np.ascontiguousarray(acc.T)
+    return np.ascontiguousarray(horner_t(c, xt).T)
+
+
+def horner_t(coeffs_t, x_t):
+    """``horner`` with the rows last: ``coeffs_t`` (m+1, B) descending, ``x_t`` (k, B) ->
+    (k, B). The same operations on the same elements as ``horner`` on (B, k), and the products
+    on long contiguous loops as there (numpy's vector loops round a complex product otherwise
+    than its scalar ones), so the same bits."""
+    acc = np.empty(np.broadcast_shapes(x_t.shape, coeffs_t.shape[1:]), dtype=np.result_type(coeffs_t, x_t))
+    acc[...] = coeffs_t[0]
+    for i in range(1, coeffs_t.shape[0]):
+        acc = acc * x_t
+        acc += coeffs_t[i]
+    return acc
 
 
 def horner_on_quadratic(coeffs, s, t):

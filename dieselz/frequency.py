@@ -13,7 +13,7 @@ from math import comb
 import numpy as np
 
 from . import _numerics
-from ._numerics import (_companion_roots, distinct_ints, horner, last_all, last_any, last_argmax, last_argmin, last_max,
+from ._numerics import (_companion_roots, distinct_ints, horner, horner_t, last_all, last_any, last_argmax, last_argmin, last_max,
                         poly_roots_small, polymul, real_roots_small, select)
 from .design import cancelled_denominator
 
@@ -87,18 +87,26 @@ def _w_plane(coeffs_desc):
     # multiplies one row (gemv) and a stack of rows (gemm kernels) in other orders of
     # summation, so a point's margins depended on its batch in the last bits (on an AMD EPYC
     # without AVX-512: a sweep's CSV in 16-point chunks was not the bytes of 4,096-point ones).
+    # Column by column (out[..., j] = sum_k c_k basis[k, j], k in order: the same sums as the
+    # outer products' of the batch by a row of basis, whose numpy loops run over rows of m + 1
+    # elements, some 35 ns a row)
     asc = coeffs_desc[..., ::-1]
-    out = asc[..., :1] * basis[0]
-    for k in range(1, m + 1):
-        out = out + asc[..., k:k + 1] * basis[k]
+    out = np.empty(asc.shape)
+    for j in range(m + 1):
+        col = asc[..., 0] * basis[0, j]
+        for k in range(1, m + 1):
+            col = col + asc[..., k] * basis[k, j]
+        out[..., j] = col
     return out
 
 
 def _split_jw(gamma):
     """Real and imaginary parts of sum gamma_l (j w)^l as polynomials in w (ascending)."""
-    l = np.arange(gamma.shape[-1])
-    re = np.where(l % 2 == 0, gamma * np.where((l // 2) % 2 == 0, 1.0, -1.0), 0.0)
-    im = np.where(l % 2 == 1, gamma * np.where(((l - 1) // 2) % 2 == 0, 1.0, -1.0), 0.0)
+    # (j w)^l = j^l w^l: real for even l, with the sign of j^l; column by column
+    re = np.zeros(gamma.shape)
+    im = np.zeros(gamma.shape)
+    for l in range(gamma.shape[-1]):
+        (re if l % 2 == 0 else im)[..., l] = gamma[..., l] * (1.0 if (l // 2) % 2 == 0 else -1.0)
     return re, im
 
 
@@ -129,13 +137,39 @@ def _positive_real_roots(asc, guesses=0):
     finite = last_all(np.isfinite(desc))
     safe = select(finite[..., None], desc, np.eye(1, deg + 1, 0)[0])
     counts = np.broadcast_to(np.asarray(guesses, dtype=int), batch)
-    roots = np.empty(batch + (deg,), complex)
     done = np.zeros(batch, bool)
-    if deg <= 2 and _numerics.CLOSED_FORMS:
+    fast = deg <= 2 and _numerics.CLOSED_FORMS
+    if fast:
         # real roots of a linear or quadratic row without a factor to divide out: the same
         # bits in real arithmetic (``real_roots_small``), the other rows as below
         real_roots, done = real_roots_small(safe)
         done &= counts == 0
+    if fast and np.all(done):          # every root real: _positive_of_roots' masks, without complex parts
+        v = np.where((real_roots > 0) & finite[..., None], real_roots, np.nan)
+    else:
+        v = _positive_of_roots(safe, finite, counts, done, real_roots if fast else None)
+    ddesc = desc[..., :-1] * np.arange(deg, 0, -1)
+    # Newton polish to full precision, each root elementwise, on (root, row) arrays (the
+    # rows on the long axis, as ``horner`` computes them)
+    vt = np.ascontiguousarray(v.reshape(-1, deg).T)
+    desc_t = np.ascontiguousarray(desc.reshape(-1, deg + 1).T)
+    ddesc_t = np.ascontiguousarray(ddesc.reshape(-1, deg).T)
+    for _ in range(3):
+        f = horner_t(desc_t, vt)
+        df = horner_t(ddesc_t, vt)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            step = select(df != 0, f / df, 0.0)
+        vt = np.where(np.abs(step) < 0.1 * np.abs(vt), vt - step, vt)
+    return np.ascontiguousarray(np.where(vt > 0, vt, np.nan).T).reshape(batch + (deg,))
+
+
+def _positive_of_roots(safe, finite, counts, done, real_roots):
+    """``_positive_real_roots``'s positive real roots (NaN elsewhere) of the rows of ``safe``
+    before their polish: the rows ``done`` from ``real_roots``, the others from
+    ``poly_roots_small``, rows apart by their factor count ``counts``."""
+    batch, deg = safe.shape[:-1], safe.shape[-1] - 1
+    roots = np.empty(batch + (deg,), complex)
+    if real_roots is not None:
         roots[done] = real_roots[done]
     for count in distinct_ints(counts[~done]):         # rows apart by their factor count
         rows = (counts == count) & ~done
@@ -151,15 +185,7 @@ def _positive_real_roots(asc, guesses=0):
     if np.any(unsure):
         roots[unsure] = _companion_roots(safe[unsure])
     real = (np.abs(roots.imag) <= 1e-7 * np.maximum(np.abs(roots), 1e-300)) & (roots.real > 0) & finite[..., None]
-    v = np.where(real, roots.real, np.nan)
-    ddesc = desc[..., :-1] * np.arange(deg, 0, -1)
-    for _ in range(3):                          # Newton polish to full precision
-        f = horner(desc[..., None, :], v)
-        df = horner(ddesc[..., None, :], v)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            step = select(df != 0, f / df, 0.0)
-        v = np.where(np.abs(step) < 0.1 * np.abs(v), v - step, v)
-    return np.where(v > 0, v, np.nan)
+    return np.where(real, roots.real, np.nan)
 
 
 def _unit_modulus_factors(desc):

@@ -1356,3 +1356,34 @@ def test_horner_at_several_points_a_row_is_the_same_bits_points_last(rows_c, row
         assert got.dtype == want.dtype and got.shape == want.shape and got.flags.c_contiguous
         assert_array_equal(got.view(float), want.view(float))
         assert_array_equal(_numerics.horner(c[-1:], x[-1:]), got[-1:])
+
+
+@pytest.mark.parametrize("m", [0, 1, 2, 4, 7])
+def test_the_w_plane_and_its_split_by_columns(m):
+    """frequency._w_plane, column by column, is the sum of the batch's outer products with
+    the basis rows (the form before, bit for bit) and (1 - s)^m c((1 + s)/(1 - s)) at random
+    s (to rounding); _split_jw's parts are Re and Im of sum gamma_l (j w)^l."""
+    from dieselz import frequency as fr
+    from math import comb
+    rng = np.random.default_rng(m)
+    c = rng.standard_normal((300, m + 1)) * 10.0 ** rng.uniform(-5, 5, (300, 1))
+    got = fr._w_plane(c)
+    basis = np.array([np.convolve([comb(k, i) for i in range(k + 1)],
+                                  [comb(m - k, i) * (-1) ** i for i in range(m - k + 1)]) for k in range(m + 1)])
+    asc = c[:, ::-1]
+    outer = asc[:, :1] * basis[0]
+    for k in range(1, m + 1):
+        outer = outer + asc[:, k:k + 1] * basis[k]
+    assert_array_equal(got, outer)
+    s = rng.uniform(-0.9, 0.9, 300)
+    want = (1 - s) ** m * np.array([np.polyval(row, (1 + x) / (1 - x)) for row, x in zip(c, s)])
+    assert_allclose(np.polynomial.polynomial.polyval(s, got.T, tensor=False), want, rtol=1e-10,
+                    atol=1e-10 * np.max(np.abs(c)))
+    assert_array_equal(fr._w_plane(c[7]), got[7])
+    re, im = fr._split_jw(got)
+    w = rng.uniform(0.1, 3.0, 300)
+    value = np.array([np.polyval(row[::-1], 1j * x) for row, x in zip(got, w)])
+    pv = np.polynomial.polynomial.polyval
+    assert_allclose(pv(w, re.T, tensor=False), value.real, rtol=1e-10, atol=1e-9 * np.max(np.abs(got)) * 3.0 ** m)
+    assert_allclose(pv(w, im.T, tensor=False), value.imag, rtol=1e-10, atol=1e-9 * np.max(np.abs(got)) * 3.0 ** m)
+    assert not np.any(re[:, 1::2]) and not np.any(im[:, 0::2])
