@@ -115,7 +115,8 @@ def _positive_real_roots(asc, guesses=0):
 
     The roots come from ``poly_roots_small``: closed forms to degree 4, each row's set
     checked against the whole polynomial, the companion matrix's eigenvalues (LAPACK) where
-    the check fails or the degree is higher. ``guesses``: how many times v = -1 is a root in
+    the check fails or the degree is higher; at degrees 1 and 2 its real roots come from
+    ``real_roots_small``, the same bits in real arithmetic. ``guesses``: how many times v = -1 is a root in
     exact arithmetic, for each row (a factor the w-plane gives where the loop has poles or
     zeros at z = 0, see ``_unit_modulus_factors``); divided out first, it can bring the degree
     into the closed forms' range. Each positive real root is then polished by Newton's method
