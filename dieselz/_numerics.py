@@ -11,8 +11,8 @@ from math import factorial
 
 import numpy as np
 
-__all__ = ["exp_dd1", "exp_dd", "exp_dd2", "exp_phi2", "exp_dd3", "polymul", "horner", "polyval", "expand_roots", "poly_roots_small",
-           "distinct_ints", "horner_on_quadratic", "vandermonde_solve", "select"]
+__all__ = ["exp_dd1", "exp_dd", "exp_dd2", "exp_phi2", "exp_dd3", "polymul", "horner", "horner_t", "polyval", "expand_roots", "poly_roots_small",
+           "real_roots_small", "distinct_ints", "horner_on_quadratic", "vandermonde_solve", "select"]
 
 
 def exp_dd1(a):

@@ -148,14 +148,14 @@ def _designed(loop):
     return _DESIGNED[loop]
 
 
-def _run(loop, closed_forms, monkeypatch):
+def _run(loop, closed_forms, monkeypatch, periods=PERIODS):
     if monkeypatch is not None:
         monkeypatch.setattr(_numerics, "CLOSED_FORMS", closed_forms)
     kw = dict(LOOPS[loop])
     engine = kw.pop("engine")
     if kw.get("natural_frequency_rad_s", 0.0) is None:
         kw["natural_frequency_rad_s"] = np.nan
-    return design_points(**engine, **kw, period_s=PERIODS)
+    return design_points(**engine, **kw, period_s=periods)
 
 
 # Below this period the closed-loop poles of these engines crowd z = 1 within ~1e-3 (T/T2 <
@@ -1305,10 +1305,10 @@ def test_the_margins_with_and_without_the_real_roots_are_the_same_bits(monkeypat
 
     slow = PERIODS[PERIODS >= ROUNDING_REGIME_S]
     fast = {loop: _designed(loop) for loop in LOOPS}
-    fast_slow = {loop: _run_at(loop, slow) for loop in LOOPS}
+    fast_slow = {loop: _run(loop, True, None, slow) for loop in LOOPS}
     monkeypatch.setattr(frequency, "real_roots_small", complex_only)
     for loop in LOOPS:
-        plain = _run_at(loop, slow)
+        plain = _run(loop, True, None, slow)
         for name, value in _leaves(fast_slow[loop].margins):
             assert_array_equal(value, dict(_leaves(plain.margins))[name], err_msg=f"{loop}: {name}")
         d = fast[loop]
@@ -1318,14 +1318,6 @@ def test_the_margins_with_and_without_the_real_roots_are_the_same_bits(monkeypat
             for name, value in _leaves(frequency.margins(num, den, d.plant.period_s)):
                 assert_array_equal(value, dict(_leaves(d.margins))[name], err_msg=f"{loop}: {name}")
     assert calls, "the margins must have met linear and quadratic rows"
-
-
-def _run_at(loop, periods):
-    kw = dict(LOOPS[loop])
-    engine = kw.pop("engine")
-    if kw.get("natural_frequency_rad_s", 0.0) is None:
-        kw["natural_frequency_rad_s"] = np.nan
-    return design_points(**engine, **kw, period_s=periods)
 
 
 def _horner_rows_first(coeffs, x):
