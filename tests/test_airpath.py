@@ -405,7 +405,7 @@ def _reference_firings(spec, load_from, load_to, t_step, firings):
 
 
 def test_the_fixed_step_integrator_agrees_with_a_tight_dop853():
-    """The firing loop's RK4 (``simulation.integrate``, 32 steps a firing) against scipy's
+    """The firing loop's RK4 (``simulation.integrate``, 16 steps a firing) against scipy's
     DOP853 at rtol 1e-12: a 30 % load step from no load on W6L20, the smoke limiter holding."""
     spec = load_spec(W6L20)
     n = 150  # 3 s: the step at 1 s, the limiter's hold and the recovery

@@ -42,6 +42,7 @@ from dieselz.simulation import (
     parse_requirement,
     simulate,
 )
+from dieselz.simulation.integrate import STEPS_PER_FIRING
 from dieselz.spec import load_spec
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -223,12 +224,26 @@ def test_time_domain_oracle(spec, paper):
     assert max(abs(np.array(fire_n) - 115)) > 2.0  # the load step did act
 
 
-def test_doubling_the_steps_a_firing_changes_nothing_visible(spec, paper):
-    a = simulate(spec, paper, setpoint_step_rpm=20.0, duration_s=5.0)
-    b = simulate(spec, paper, setpoint_step_rpm=20.0, duration_s=5.0, steps_per_firing=2 * a.steps_per_firing)
-    assert a.nonlinear.time_s.size == b.nonlinear.time_s.size
-    assert np.max(np.abs(a.nonlinear.speed_rpm - b.nonlinear.speed_rpm)) < 1e-7
-    assert np.max(np.abs(a.nonlinear.time_s - b.nonlinear.time_s)) < 1e-10
+@pytest.mark.parametrize("path", [PAPER, *ENGINES], ids=lambda p: p.stem)
+def test_the_default_steps_a_firing_converge_at_fourth_order_within_2e_9_of_the_speed(path):
+    """RK4's error falls as h^4: doubling the steps a firing from the default shrinks the change
+    16-fold, so the default's own error is the change from it to twice its steps times 16/15
+    (Richardson). Each shipped engine (and the paper's) in a set-point step of 10 % of its
+    rated speed: that estimate is within 2e-9 of the speed, the bound ``integrate`` states."""
+    spec = load_spec(path)
+    d = design(spec)
+    n = STEPS_PER_FIRING
+    a, b, c = (
+        simulate(spec, d, setpoint_step_rpm=0.1 * spec.engine.rpm, duration_s=5.0, steps_per_firing=k * n)
+        for k in (1, 2, 4)
+    )
+    assert a.steps_per_firing == n and a.nonlinear.time_s.size == b.nonlinear.time_s.size == c.nonlinear.time_s.size
+    # the output instants (t, the integral of 1/omega) within 1e-9 s over the 5 s
+    assert np.max(np.abs(a.nonlinear.time_s - b.nonlinear.time_s)) * 16.0 / 15.0 < 1e-9
+    first = np.abs(a.nonlinear.speed_rpm - b.nonlinear.speed_rpm)
+    second = np.abs(b.nonlinear.speed_rpm - c.nonlinear.speed_rpm)
+    assert 12.0 < first.max() / second.max() < 22.0  # 2^4 = 16: the fourth order
+    assert np.max(first * 16.0 / 15.0 / b.nonlinear.speed_rpm) < 2e-9
 
 
 # --- agreement with the linear model --------------------------------------------------------

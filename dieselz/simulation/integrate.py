@@ -9,8 +9,9 @@ load step, the end of the run) and a stall end a step where they fall: its lengt
 Newton's method on t(theta) for a time event, by bisection on the speed for a stall; a state
 that is not finite ends the piece as DIVERGED.
 
-Its error against scipy's DOP853 at rtol 1e-12 is tested in tests/test_airpath.py (1e-9 of
-the speed at each firing through a load step with the smoke limiter holding).
+Its error is 2e-9 of the speed (``STEPS_PER_FIRING`` says how it is measured), and against
+scipy's DOP853 at rtol 1e-12 it is within 1e-9 of the speed at each firing through a load step
+with the smoke limiter holding (tests/test_airpath.py).
 
 ``piece`` runs one engine of a batch (``simulation.firing`` loops over the engines and their
 firings); numba compiles it, because a step is a few dozen floating-point operations and the
@@ -57,11 +58,15 @@ __all__ = [
     "engine_derivatives",
 ]
 
-# RK4 steps a firing interval: 32 puts the step at 1/16 to 1/4 of the combustion lag alpha_v
-# (the fastest dynamics) on the shipped engines; the speed at each firing is then within 1e-9
-# of a DOP853 solution at rtol 1e-12 (tests/test_airpath.py), and doubling the steps moves it
-# by less than 1e-7 rpm (tests/test_simulate.py). Half as many steps move it by 1e-9 of itself.
-STEPS_PER_FIRING = 32
+# RK4 steps a firing interval: 16, one an output point (``simulation.run.POINTS_PER_FIRING``),
+# puts the step at 1/47 to 1/10 of the combustion lag alpha_v (the fastest dynamics) on the
+# shipped engines. The stated error is 2e-9 of the speed: the change from doubling the steps,
+# times 16/15 (Richardson; the error falls as h^4), stays below it on every shipped engine in a
+# 10 % set-point step (tests/test_simulate.py; at most 1.4e-9, the paper's 5RTA58), and the speed
+# at each firing is within 1e-9 of a DOP853 solution at rtol 1e-12 through a load step with the
+# smoke limiter holding (tests/test_airpath.py; 3.6e-10). 32 steps were 16 times as accurate and
+# took 1.4 times as long a robust sample (make bench).
+STEPS_PER_FIRING = 16
 
 # Columns of the state.
 T, OMEGA, POWER, E_SHAFT, E_LOAD, M_FUEL, BOOST, ROTOR, E_TURBINE, E_COMPRESSOR, ACTUATOR = range(11)
