@@ -29,8 +29,9 @@
    the target scaled by how much slower than in the issue's figures that code ran that row:
    the machine's speed in this run, row by row. With --docs the measured figures, each beside its
    target, replace docs/performance.md's tables (between the markers DOCS_BEGIN and DOCS_END).
-8. dieselz robust: the CPU a sample of the W6L20 set under UR M3.2 and ISO 8528-5 G2, and the
-   wall time of 200 samples on a distributed.LocalCluster of two workers against --jobs 2.
+8. dieselz robust: the CPU a sample of the W6L20 set under UR M3.2 and ISO 8528-5 G2 in a run of
+   1,000, and the wall time of 2,000 samples on a distributed.LocalCluster of two workers
+   against --jobs 2.
 
 Not a test: it prints numbers. Run with .venv/bin/python bench/bench_sweep.py [--quick] [--docs],
 or make bench [BENCH_ARGS=--docs].
@@ -238,10 +239,12 @@ ROBUST_VARY = [
 
 def robust_rows(opts):
     """8. dieselz robust (the issue "Compliance under uncertainty"): the CPU a sample (a run of
-    N samples less a run of 1, whole processes, --jobs 1), and the wall time of the same N
-    samples with --jobs 2 and on a distributed.LocalCluster of two worker processes started
-    beforehand (medians, interleaved), against the issue's targets."""
-    n = 40 if opts.quick else 200
+    N samples less a run of 1, whole processes, --jobs 1, N = 1,000 as the issue's target
+    says), and the wall time of M = 2,000 samples with --jobs 2 and on a distributed.LocalCluster
+    of two worker processes started beforehand (medians, interleaved), against the issue's
+    targets."""
+    n = 40 if opts.quick else 1000
+    m = 200 if opts.quick else 2000
     reps = 3
     base = [str(DIESELZ), "robust", str(GENSET), "--rule", "iacs-m3.2", "--rule", "iso8528-5:G2"]
     base += ROBUST_VARY + ["-q", "--no-plots", "--out"]
@@ -255,7 +258,7 @@ def robust_rows(opts):
     cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            args = base[:-2] + ["--samples", str(n)]
+            args = base[:-2] + ["--samples", str(m)]
             walls = interleaved_walls(
                 {
                     "jobs2": (args + ["--jobs", "2", "--out", os.path.join(tmp, "j")], None, None),
@@ -271,11 +274,11 @@ def robust_rows(opts):
         cluster.close()
     ratio = walls["cluster"] / walls["jobs2"]
     print(
-        f"   {n} samples: --jobs 2 {walls['jobs2']:.2f} s, LocalCluster of 2 workers {walls['cluster']:.2f} s ({ratio:.2f}x)"
+        f"   {m} samples: --jobs 2 {walls['jobs2']:.2f} s, LocalCluster of 2 workers {walls['cluster']:.2f} s ({ratio:.2f}x)"
     )
     return [
         (
-            "`dieselz robust` (W6L20, UR M3.2 + G2, three keys), CPU a sample",
+            f"`dieselz robust` (W6L20, UR M3.2 + G2, three keys), CPU a sample in a run of {n}",
             f"{1e3 * per_sample:.1f} ms",
             "-",
             "≤ 20 ms",
@@ -284,7 +287,7 @@ def robust_rows(opts):
             None,
         ),
         (
-            f"the same, {n} samples on a LocalCluster of 2 workers against `--jobs 2`, wall",
+            f"the same, {m} samples on a LocalCluster of 2 workers against `--jobs 2`, wall",
             f"{walls['cluster']:.2f} s against {walls['jobs2']:.2f} s, {ratio:.2f}×",
             "-",
             "≤ 1.5×",
