@@ -45,10 +45,10 @@ def main():
             rep = robust(stem, samples, redesign)
             lo, hi = rep["interval"]
             least = min(rep["criteria"], key=lambda c: c["pass_probability"])
-            name = f"{least['rule']}: {least['name']} ({least['pass_probability']:.2f})"
+            name = f"{least['rule']}: {least['name']} ({least['pass_probability']:.3f})"
             print(
-                f"| {stem} | {'redesigned' if redesign else 'held'} | {rep['pass_probability']:.2f} "
-                f"[{lo:.2f}, {hi:.2f}] | {name} |"
+                f"| {stem} | {'redesigned' if redesign else 'held'} | {rep['pass_probability']:.3f} "
+                f"[{lo:.3f}, {hi:.3f}] | {name} |"
             )
 
 

@@ -177,6 +177,27 @@ def test_the_worst_sample_through_check_gives_the_reported_value_exactly(cli_run
         assert [x["measured"] for x in crits if x["name"] == c["name"]] == [c["worst_measured"]]
 
 
+def test_redesigned_the_worst_sample_through_check_at_its_own_design(cli_run, tmp_path):
+    """--redesign: each sample's governor is the one designed at that sample's spec, so its
+    worst sample through `dieselz check` without --controller (which designs at the spec it
+    reads) gives the reported value exactly; and the governor is not the nominal one held,
+    which the same samples' recovery times show."""
+    out = tmp_path / "redesign"
+    res = run("robust", *ARGS, "--redesign", "--out", out, "--require", "pass_probability>=0")
+    assert res.exit_code == 0, res.output
+    rep = json.loads((out / "robust.json").read_text())
+    assert rep["governor"] == "redesigned per sample" and rep["governor_file"] is None
+    assert not (out / "governor.json").exists()
+    for k, c in enumerate(rep["criteria"]):
+        res = run("check", c["worst_spec"], "--rule", RULE, "--json", "--out", tmp_path / str(k), "--no-plots")
+        assert res.exit_code in (0, 1), res.output
+        crits = json.loads(res.stdout)["rules"][0]["criteria"]
+        assert [x["measured"] for x in crits if x["name"] == c["name"]] == [c["worst_measured"]]
+    held = {c["name"]: c["quantiles"] for c in json.loads(cli_run[1]["robust.json"])["criteria"]}
+    recovery = [c for c in rep["criteria"] if c["name"].startswith("recovery")]
+    assert recovery and all(c["quantiles"] != held[c["name"]] for c in recovery)
+
+
 def test_require_fails_with_exit_1_after_writing(tmp_path):
     res = run(
         "robust", *ARGS[:-4], "--samples", 1, "--no-plots", "-q", "--out", tmp_path, "--require", "pass_probability>1"
