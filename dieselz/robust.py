@@ -762,6 +762,12 @@ class RobustSummary:
     def partial(self) -> bool:
         return self.done < self.plan.samples
 
+    @property
+    def warnings(self) -> tuple:
+        """The nominal check's warnings (``CheckResult.warnings``): what its model leaves out or
+        makes optimistic, which every sample's check shares."""
+        return () if self.nominal is None else tuple(self.nominal.warnings)
+
 
 def _spearman(x, y) -> float:
     from scipy.stats import spearmanr
@@ -885,6 +891,7 @@ def robust_report(s: RobustSummary, worst_paths=None, governor_path=None, files=
         "samples_planned": p.samples,
         "partial": s.partial,
         "stopped": s.stopped or None,
+        "warnings": list(s.warnings),
         "pass_probability": _num(s.pass_probability),
         "interval": [_num(s.interval[0]), _num(s.interval[1])],
         "interval_method": "Wilson score, 95 %",
@@ -920,14 +927,18 @@ def _fmt(x, digits=4):
 
 
 def robust_markdown(s: RobustSummary, worst_paths=None) -> str:
-    """robust.md: partial or not first, the run, then per criterion its pass probability with
-    the interval, quantiles, the worst sample and the keys that decide."""
+    """robust.md: partial or not first, then what the model makes optimistic (the nominal
+    check's warnings), the run, then per criterion its pass probability with the interval,
+    quantiles, the worst sample and the keys that decide."""
     p = s.plan
     worst_paths = worst_paths or {}
     lines = [f"# {p.source}: compliance under uncertainty, {', '.join(p.rules)}", ""]
     if s.partial:
         why = f"the run stopped: {s.stopped}" if s.stopped else "the run was interrupted"
         lines += [f"> **Partial result: {s.done} samples done of {p.samples} ({why}).**", ""]
+    if s.warnings:
+        lines += ["The check of the nominal spec warns (every sample is checked on the same model):", ""]
+        lines += [f"> **{w}**" for w in s.warnings] + [""]
     lo, hi = s.interval
     lines += [
         f"Every criterion of every rule passes in {s.passes} of {s.done} samples: pass probability "

@@ -198,6 +198,27 @@ def test_redesigned_the_worst_sample_through_check_at_its_own_design(cli_run, tm
     assert recovery and all(c["quantiles"] != held[c["name"]] for c in recovery)
 
 
+def test_what_the_model_makes_optimistic_comes_first(cli_run, tmp_path):
+    """The check's warnings on its model (here: the air path's load steps are optimistic) lead
+    robust.md, are in robust.json and on the terminal, as check's lead check.md; and a spec
+    without [turbocharger] says that its air path is not modelled."""
+    out, files = cli_run
+    rep = json.loads(files["robust.json"])
+    assert rep["warnings"] and "optimistic" in rep["warnings"][0]
+    md = files["robust.md"].decode()
+    assert md.index(rep["warnings"][0]) < md.index("Every criterion of every rule passes")
+    bare = tmp_path / "bare.toml"
+    text = W6L20.read_text()
+    bare.write_text(text[: text.index("[turbocharger]")])  # the air path is the spec's last table
+    res = run(
+        "robust", bare, "--rule", RULE, "--vary", "engine.inertia_kgm2=pct:±50", "--samples", 2, "-q",
+        "--no-plots", "--out", tmp_path / "o",
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    out = res.output  # stdout and stderr together: the note before the verdict
+    assert 0 <= out.index("note: The air path is not modelled") < out.index("pass probability")
+
+
 def test_require_fails_with_exit_1_after_writing(tmp_path):
     res = run(
         "robust", *ARGS[:-4], "--samples", 1, "--no-plots", "-q", "--out", tmp_path, "--require", "pass_probability>1"

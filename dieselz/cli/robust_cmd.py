@@ -200,18 +200,25 @@ def robust_command(
         click.get_current_context().exit(EXIT_INTERRUPTED)
     lo, hi = summary.interval
     if not as_json:
-        click.echo(
-            f"pass probability {summary.pass_probability:.4g} [{lo:.4g}, {hi:.4g}] (95 % Wilson) over "
-            f"{summary.done} samples"
-        )
-        for c in summary.criteria:
-            click.echo(f"  {c.pass_probability:.4g}  {c.rule}: {c.name}")
+        _echo_summary(summary)
     values = {"pass_probability": summary.pass_probability, "interval_lo": lo, "interval_hi": hi}
     failed = [g for g in gates if not bool(g.holds(values[g.column]))]
     if failed:
         raise RequirementFailed(
             "; ".join(f"{g}: {g.column} = {values[g.column]:.6g} over {summary.done} samples" for g in failed)
         )
+
+
+def _echo_summary(summary) -> None:
+    """The terminal's summary: the model's warnings first, then the pass probabilities."""
+    lo, hi = summary.interval
+    for w in summary.warnings:
+        click.echo(f"note: {w}")
+    click.echo(
+        f"pass probability {summary.pass_probability:.4g} [{lo:.4g}, {hi:.4g}] (95 % Wilson) over {summary.done} samples"
+    )
+    for c in summary.criteria:
+        click.echo(f"  {c.pass_probability:.4g}  {c.rule}: {c.name}")
 
 
 def _run(R, p, jobs, quiet, scheduler) -> tuple:
