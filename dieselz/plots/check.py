@@ -23,6 +23,7 @@ from pathlib import Path
 from matplotlib.collections import LineCollection
 from matplotlib.lines import Line2D
 
+from ..rules.check import load_step_caveat
 from ..simulation import STEADY_WINDOW_S
 from ._common import figure, outside_legend, save, style
 
@@ -655,17 +656,10 @@ def plot_check(res, path) -> Path:
         for ax_n, numbers in numbers_to_place:
             for text, at in numbers:
                 _place_number(ax_n, renderer, text, at)
-        lim = (
-            "no air limiter (large steps optimistic)"
-            if spec.limiter is None
-            else (f"air limiter: boost lag {spec.limiter.boost_time_constant_s:g} s")
-        )
-        if spec.turbocharger is not None:
-            lim = "air path and smoke limiter modelled"
         fig.suptitle(
             f"{spec.engine.name}: {'PASS' if res.passed else 'FAIL'} — rated {rated:g} rpm, "
-            f"{spec.governor.speed_measurement} speed, delay {spec.governor.computation_delay} firing(s), "
-            f"{lim}"
+            f"{spec.governor.speed_measurement} speed, delay {spec.governor.computation_delay} firing(s)\n"
+            f"{load_step_caveat(spec)}"
         )
         return save(fig, path)
 
@@ -710,5 +704,5 @@ def plot_capability(res, path) -> Path:
         ax.set_xlim(-5, 105)
         ax.set_ylim(0, 105)
         ax.legend(loc="upper right", fontsize=7)
-        ax.set_title(f"{spec.engine.name}: load-acceptance capability")
+        ax.set_title(f"{spec.engine.name}: load-acceptance capability\n{load_step_caveat(spec)}", fontsize=10)
         return save(fig, path)

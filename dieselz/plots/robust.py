@@ -15,6 +15,7 @@ import os
 import numpy as np
 from matplotlib.ticker import MaxNLocator
 
+from ..rules.check import load_step_caveat
 from ._common import figure, save, style
 
 __all__ = ["plot_robust", "key_label"]
@@ -60,6 +61,8 @@ def plot_robust(summary, path):
         if summary.partial:
             head += f" — PARTIAL: {summary.done} of {p.samples} done"
         head += "; governor " + ("held at the nominal design" if p.governor is not None else "redesigned per sample")
+        if summary.nominal is not None:
+            head += "\n" + load_step_caveat(summary.nominal.spec)
         fig.suptitle(head, fontsize=10)
         idx = np.array([r.index for r in summary.rows], dtype=int)
         values = p.values[idx] if idx.size else np.zeros((0, len(p.varies)))

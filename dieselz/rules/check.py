@@ -71,6 +71,16 @@ def overspeed_trip_pct(spec) -> tuple[float, str]:
     return DEFAULT_TRIP_GENERATOR_PCT, "default: 115 %, the most UR M3.2.2 allows"
 
 
+def load_step_caveat(spec) -> str:
+    """The figures' short form of ``run_check``'s warning on the air path: how optimistic the
+    spec's load steps are."""
+    if spec.turbocharger is not None:
+        return "air path modelled, not yet validated: load steps optimistic"
+    if spec.limiter is not None:
+        return f"no air path, a boost lag of {spec.limiter.boost_time_constant_s:g} s: load steps optimistic"
+    return "air path not modelled: load steps optimistic"
+
+
 def profile_of(r: Rule, spec) -> tuple:
     """The load sequence ((time s, load fraction), ...) ``r`` prescribes for ``spec``."""
     hold = r.hold_s
