@@ -65,7 +65,7 @@ __all__ = [
 # 10 % set-point step (tests/test_simulate.py; at most 1.4e-9, the paper's 5RTA58), and the speed
 # at each firing is within 1e-9 of a DOP853 solution at rtol 1e-12 through a load step with the
 # smoke limiter holding (tests/test_airpath.py; 3.6e-10). 32 steps were 16 times as accurate and
-# took 1.4 times as long a robust sample (make bench).
+# made a robust sample 1.4 times as costly (farm-bench, 200 samples of W6L20).
 STEPS_PER_FIRING = 16
 
 # Columns of the state.
