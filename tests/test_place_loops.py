@@ -8,8 +8,10 @@ integral of the speed), the closed loop multiplied out from the reported R and P
 dense frequency grid, and the issue's own independent deadbeat-rest figures for wn.
 """
 
+import dataclasses
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -22,8 +24,9 @@ from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
 from dieselz.cli import main
+from dieselz.errors import DesignError
 from dieselz.pipeline import design
-from dieselz.spec import load_spec
+from dieselz.spec import load_spec, parse_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 GENSETS = ("w6l20-genset", "cat3516-genset", "man6l2131-genset")
@@ -203,6 +206,7 @@ def specs(draw, genset=None):
         default_rest="auxiliary" not in text,
         default_ms="max_sensitivity" not in text,
         zeta=zeta,
+        h_over_t=h_s / (4.0 * math.pi / (cylinders * omega)),  # H / the firing interval (4-stroke gensets)
     )
 
 
@@ -223,15 +227,73 @@ def _must_design(kind):
     firings of delay under the default Ms bound (wn automatic, the default rule), at the
     damping ratios where the bound can be met: zeta >= 0.6. Below, a pair that lightly damped
     can itself need more: a deep run found a 3-cylinder set at zeta = 0.5 whose least Ms over
-    every wn is 1.651 (it designs at 0.55); there the refusal states that least Ms."""
+    every wn is 1.651 (it designs at 0.55); there the refusal states that least Ms. And where
+    the inertia constant H is at least 12 firing intervals: the load law makes the shaft
+    unstable at 1/(2 H), and with two firings of delay at zeta = 0.6 the bound is met from
+    H/T = 10.9 only (docs/method.md; a deep run found a set at H/T = 5.0, zeta = 0.75, mean
+    speed and one firing, whose least Ms is 1.646: ``test_a_short_inertia_is_refused_...``)."""
     return (
         kind["genset"]
+        and kind["h_over_t"] >= 12.0
         and kind["zeta"] >= 0.6
         and kind["measurement"] == "mean"
         and kind["auto"]
         and kind["default_ms"]
         and kind["default_rest"]
     )
+
+
+# the deep run's counterexample to "every genset designs" (ζ 0.75, mean speed, one firing)
+SHORT_H = """[engine]
+name = "short inertia"
+cylinders = 3
+stroke = 4
+rpm = 403.4287934927351
+power_kw = 54.598150033144236
+fuel_rate_kg_s = 0.0025024152098524445
+rack = 0.5
+inertia_kgm2 = {inertia!r}
+[model]
+transmission_efficiency = 1.0
+pressure_buildup_deg = 30.0
+injection_delay_deg = 0.0
+load_exponent = 0.0
+friction_power_pct = 5.0
+[governor]
+speed_measurement = "mean"
+computation_delay = {delay}
+droop_pct = 0.0
+[design]
+damping_ratio = {zeta}
+method = "place"
+"""
+
+
+def _short_h(h_over_t, zeta, delay):
+    omega = 403.4287934927351 * math.pi / 30.0
+    t = 4.0 * math.pi / (3 * omega)
+    inertia = 2.0 * h_over_t * t * 54.598150033144236e3 / omega**2
+    return parse_spec(SHORT_H.format(inertia=inertia, zeta=zeta, delay=delay), "short inertia")
+
+
+@pytest.mark.parametrize(
+    "h_over_t, zeta, delay, designs",
+    [(5.0, 0.75, 1, False), (5.8, 0.75, 1, True), (10.3, 0.6, 2, False), (11.5, 0.6, 2, True)],
+)
+def test_a_short_inertia_against_the_firing_interval_is_refused_with_its_least_ms(h_over_t, zeta, delay, designs):
+    """The limit docs/method.md tabulates: the constant-power set's shaft is unstable at
+    1/(2H), so below some H/T no wn meets Ms <= 1.6; there the refusal states the least Ms,
+    and a design at that Ms bound exists (an independent design with it given)."""
+    spec = _short_h(h_over_t, zeta, delay)
+    if designs:
+        assert str(design(spec).controller.status[0]) == "ok"
+        return
+    with pytest.raises(DesignError, match=r"the least Ms over wn up to the Nyquist frequency is ([0-9.]+)") as err:
+        design(spec)
+    least = float(re.search(r"least Ms over wn up to the Nyquist frequency is ([0-9.]+)", str(err.value)).group(1))
+    assert least > 1.6
+    relaxed = dataclasses.replace(spec, design=dataclasses.replace(spec.design, max_sensitivity=least * 1.001))
+    assert str(design(relaxed).controller.status[0]) == "ok"
 
 
 @settings(max_examples=2000 if DEEP else 10)

@@ -991,8 +991,8 @@ _NAMED = re.compile(
     r"(?P<key>^[^:]+: (unknown section|unknown key|missing|must ))"  # a key or section
     r"|(?P<position>^TOML syntax error: .*\(at (line \d+, column \d+|end of document)\)$)"  # where it stopped
     r"|(?P<bytes>^not valid UTF-8 \(byte \d+, line \d+\)$)"
-    r"|(?P<reason>: no design at damping .*: (" + _REASONS + ")$)"
-)  # a documented reason
+    r"|(?P<reason>: no design at damping .*: (" + _REASONS + r")( \(.+\))?$)"
+)  # a documented reason, with what to ask for instead where there is something (pipeline._refusal_detail)
 
 
 def names_the_problem(stderr, spec):
@@ -1105,6 +1105,8 @@ FUZZ_EXAMPLES = settings().max_examples * 3 if DEEP else 50
 @settings(max_examples=FUZZ_EXAMPLES)
 # found by a deep run: rpm = 5e-324 underflowed the swept volume's flow in the bmep rule (exit 3)
 @example(engine=ROOT / "engines" / "cat3516-genset.toml", ops=[("replace_value", 521, "5e-324")])
+# found by a deep run: damping 0.25, no design; the refusal's least Ms was not taken as naming it
+@example(engine=ROOT / "engines" / "cat3516-genset.toml", ops=[("replace_value", 12, "0.25")])
 @given(st.sampled_from(ENGINES), st.lists(mutations, min_size=1, max_size=3))
 def test_fuzzed_engine_files(tmp_path_factory, engine, ops):
     tmp = tmp_path_factory.mktemp("fuzz")
