@@ -231,7 +231,7 @@ def _must_design(kind):
     the inertia constant H is at least 12 firing intervals: the load law makes the shaft
     unstable at 1/(2 H), and with two firings of delay at zeta = 0.6 the bound is met from
     H/T = 10.9 only (docs/method.md; a deep run found a set at H/T = 5.0, zeta = 0.75, mean
-    speed and one firing, whose least Ms is 1.646: ``test_a_short_inertia_is_refused_...``)."""
+    speed and one firing, whose least Ms is 1.646: ``test_a_short_inertia_against_the_firing_interval_is_refused_with_its_least_ms``)."""
     return (
         kind["genset"]
         and kind["h_over_t"] >= 12.0
