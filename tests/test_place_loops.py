@@ -288,9 +288,11 @@ def test_a_short_inertia_against_the_firing_interval_is_refused_with_its_least_m
     if designs:
         assert str(design(spec).controller.status[0]) == "ok"
         return
-    with pytest.raises(DesignError, match=r"the least Ms over wn up to the Nyquist frequency is ([0-9.]+)") as err:
+    with pytest.raises(DesignError) as err:
         design(spec)
-    least = float(re.search(r"least Ms over wn up to the Nyquist frequency is ([0-9.]+)", str(err.value)).group(1))
+    stated = re.search(r"the least Ms over wn up to the Nyquist frequency is ([0-9.]+)", str(err.value))
+    assert stated, str(err.value)
+    least = float(stated.group(1))
     assert least > 1.6
     relaxed = dataclasses.replace(spec, design=dataclasses.replace(spec.design, max_sensitivity=least * 1.001))
     assert str(design(relaxed).controller.status[0]) == "ok"

@@ -151,6 +151,15 @@ def test_same_seed_same_bytes_at_one_and_two_jobs(cli_run):
     assert {p.name: p.read_bytes() for p in out.iterdir()} == first
 
 
+def _check_measured(spec_path, out, governor_file=None) -> dict:
+    """``dieselz check SPEC --rule RULE`` (with ``--controller governor_file`` where given):
+    each criterion's measured value by name."""
+    args = ("--controller", governor_file) if governor_file else ()
+    res = run("check", spec_path, "--rule", RULE, *args, "--json", "--no-plots", "--out", out)
+    assert res.exit_code in (0, 1), res.output
+    return {x["name"]: x["measured"] for x in json.loads(res.stdout)["rules"][0]["criteria"]}
+
+
 def test_the_worst_sample_through_check_gives_the_reported_value_exactly(cli_run, tmp_path):
     out, files = cli_run
     rep = json.loads(files["robust.json"])
@@ -159,22 +168,8 @@ def test_the_worst_sample_through_check_gives_the_reported_value_exactly(cli_run
     for k, c in enumerate(rep["criteria"]):
         assert c["worst_spec"] is not None
         if c["worst_spec"] not in checked:
-            res = run(
-                "check",
-                c["worst_spec"],
-                "--rule",
-                RULE,
-                "--controller",
-                rep["governor_file"],
-                "--json",
-                "--out",
-                tmp_path / str(k),
-                "--no-plots",
-            )
-            assert res.exit_code in (0, 1), res.output
-            checked[c["worst_spec"]] = json.loads(res.stdout)
-        crits = checked[c["worst_spec"]]["rules"][0]["criteria"]
-        assert [x["measured"] for x in crits if x["name"] == c["name"]] == [c["worst_measured"]]
+            checked[c["worst_spec"]] = _check_measured(c["worst_spec"], tmp_path / str(k), rep["governor_file"])
+        assert checked[c["worst_spec"]][c["name"]] == c["worst_measured"]
 
 
 def test_redesigned_the_worst_sample_through_check_at_its_own_design(cli_run, tmp_path):
@@ -189,10 +184,7 @@ def test_redesigned_the_worst_sample_through_check_at_its_own_design(cli_run, tm
     assert rep["governor"] == "redesigned per sample" and rep["governor_file"] is None
     assert not (out / "governor.json").exists()
     for k, c in enumerate(rep["criteria"]):
-        res = run("check", c["worst_spec"], "--rule", RULE, "--json", "--out", tmp_path / str(k), "--no-plots")
-        assert res.exit_code in (0, 1), res.output
-        crits = json.loads(res.stdout)["rules"][0]["criteria"]
-        assert [x["measured"] for x in crits if x["name"] == c["name"]] == [c["worst_measured"]]
+        assert _check_measured(c["worst_spec"], tmp_path / str(k))[c["name"]] == c["worst_measured"]
     held = {c["name"]: c["quantiles"] for c in json.loads(cli_run[1]["robust.json"])["criteria"]}
     recovery = [c for c in rep["criteria"] if c["name"].startswith("recovery")]
     assert recovery and all(c["quantiles"] != held[c["name"]] for c in recovery)
@@ -506,21 +498,7 @@ def test_the_actuator_is_varied_where_the_spec_has_none(tmp_path):
     c = next(c for c in rep["criteria"] if c["name"].startswith("recovery") and "applied" in c["name"])
     act = tomllib.loads(Path(c["worst_spec"]).read_text())["actuator"]
     assert 0.02 <= act["time_constant_s"] <= 0.2 and 2.0 <= act["rate_limit_per_s"] <= 10.0
-    res = run(
-        "check",
-        c["worst_spec"],
-        "--rule",
-        RULE,
-        "--controller",
-        rep["governor_file"],
-        "--json",
-        "--no-plots",
-        "--out",
-        tmp_path / "c",
-    )
-    assert res.exit_code in (0, 1), res.output
-    crits = json.loads(res.stdout)["rules"][0]["criteria"]
-    assert [x["measured"] for x in crits if x["name"] == c["name"]] == [c["worst_measured"]]
+    assert _check_measured(c["worst_spec"], tmp_path / "c", rep["governor_file"])[c["name"]] == c["worst_measured"]
     # pct has no value to go round where the spec has no [actuator]
     res = run("robust", W6L20, "--rule", RULE, "--vary", "actuator.time_constant_s=pct:±20", "--out", tmp_path / "p")
     assert res.exit_code == 2 and "actuator.time_constant_s" in res.stderr and not (tmp_path / "p").exists()
